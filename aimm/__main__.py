@@ -1,0 +1,5 @@
+import sys
+
+from aimm.cli import main
+
+sys.exit(main())
