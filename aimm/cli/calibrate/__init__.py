@@ -1,0 +1,1 @@
+"""Calibration subcommands of ``aimm calibrate`` (one module each, discovered)."""

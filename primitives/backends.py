@@ -1,0 +1,34 @@
+"""Which class builds each (device kind, backend) named in a cell YAML.
+
+Entries are import strings resolved lazily, so the core install never imports a hardware SDK
+it does not use. A factory is called as ``factory(config, ctx)`` where ``config`` is the device's
+mapping from the cell file (an ``aimm.yamlio.LocDict``, so errors can name FILE:LINE) and ``ctx``
+a ``primitives.cell.BuildContext`` (cell file path, seed, the SimWorld for sim backends, the
+operator input). Add a backend by adding a line here.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+# (kind, backend) -> "module:callable"
+BACKENDS: dict[tuple[str, str], str] = {
+}
+
+
+def resolve(kind: str, backend: str) -> Callable:
+    try:
+        target = BACKENDS[(kind, backend)]
+    except KeyError:
+        known = sorted(b for k, b in BACKENDS if k == kind)
+        raise KeyError(f"no '{backend}' backend for {kind} (known: {', '.join(known) or 'none'})") from None
+    module, _, attr = target.partition(":")
+    obj = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def known_backends(kind: str) -> list[str]:
+    return sorted(b for k, b in BACKENDS if k == kind)
