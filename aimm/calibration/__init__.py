@@ -1,0 +1,1 @@
+"""Calibration math (camera intrinsics, laser-camera, robot-laser, ...): pure, imports no devices."""
