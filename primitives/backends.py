@@ -15,6 +15,7 @@ from collections.abc import Callable
 # (kind, backend) -> "module:callable"
 BACKENDS: dict[tuple[str, str], str] = {
     ("gripper", "robotiq"): "primitives.robotiq.gripper:RobotiqGripper.from_config",
+    ("zoom_camera", "visca"): "primitives.visca.camera:ViscaZoomCamera.from_config",
 }
 
 
