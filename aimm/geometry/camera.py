@@ -75,8 +75,11 @@ class CameraIntrinsics:
     def undistort_pixels(self, pixels: np.ndarray) -> np.ndarray:
         """(N,2) distorted pixels -> (N,2) normalised image coordinates (x/z, y/z)."""
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
-        und = cv2.undistortPointsIter(px, self.K, self.D, None, None,
-                                      (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10))
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x
+            und = cv2.undistortPointsIter(px, self.K, self.D, None, None, crit)
+        else:  # OpenCV 5 folded the iterative variant into undistortPoints
+            und = cv2.undistortPoints(px, self.K, self.D, R=None, P=None, criteria=crit)
         return und.reshape(-1, 2)
 
     def rays(self, pixels: np.ndarray) -> np.ndarray:
