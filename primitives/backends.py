@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 # (kind, backend) -> "module:callable"
 BACKENDS: dict[tuple[str, str], str] = {
+    ("arm", "ur"): "primitives.ur.arm:URArm.from_config",
     ("gripper", "robotiq"): "primitives.robotiq.gripper:RobotiqGripper.from_config",
     ("zoom_camera", "visca"): "primitives.visca.camera:ViscaZoomCamera.from_config",
 }

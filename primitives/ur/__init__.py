@@ -1,0 +1,1 @@
+"""Universal Robots arms (CB3 and e-Series) through ur_rtde's RTDE interfaces."""

@@ -1,0 +1,277 @@
+"""UR arm backend over ur_rtde (RTDEControlInterface / RTDEReceiveInterface / RTDEIOInterface).
+
+What this module guards against, all reported by users of ur_rtde:
+- the receive thread can die silently: connection state is polled (``isConnected()``) by a
+  watchdog thread that also kicks the controller watchdog, so the robot stops if we vanish;
+- commands return False (not raise) while protective- or e-stopped: every False is turned into
+  a ``SafetyStopError`` or ``DeviceError`` with the reason read from the safety bits;
+- constructors throw after a protective stop or e-stop: retried, then a clear message;
+- after a connection loss the robot's state is unknown: no command is sent until ``reconnect()``
+  has succeeded and a fresh status has been read.
+AIMM never clears a protective stop or e-stop itself.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from aimm.errors import DeviceError, SafetyStopError, UnreachableError
+from aimm.geometry.transforms import T_from_ur, T_to_ur
+from primitives.interfaces import Arm, ArmStatus, FreeAxes
+from primitives.ur import safety
+
+TOOL_INPUT_BASE = 16  # getDigitalInState ids 16, 17 are the tool inputs
+
+
+@dataclass(frozen=True)
+class RTDEClasses:
+    """The three ur_rtde classes; a test double replaces them at this boundary."""
+
+    control: Any
+    receive: Any
+    io: Any | None = None
+
+    @classmethod
+    def real(cls) -> "RTDEClasses":
+        import rtde_control
+        import rtde_io
+        import rtde_receive
+
+        return cls(rtde_control.RTDEControlInterface, rtde_receive.RTDEReceiveInterface,
+                   rtde_io.RTDEIOInterface)
+
+
+class URArm(Arm):
+    def __init__(self, host: str, *, classes: RTDEClasses | None = None, frequency: float = -1.0,
+                 watchdog_hz: float = 10.0, connect_retries: int = 3, retry_delay: float = 1.0,
+                 tcp: np.ndarray | None = None, name: str = "arm") -> None:
+        self.name = name
+        self.host = host
+        self._classes = classes or RTDEClasses.real()
+        self._frequency = frequency
+        self._watchdog_hz = watchdog_hz
+        self._lock = threading.RLock()
+        self._tcp = np.eye(4) if tcp is None else np.asarray(tcp, float)
+        self._hand_guiding: FreeAxes | None = None
+        self._state_known = False
+        self._lost_reason: str | None = None
+        self._stop_event = threading.Event()
+        self._connect(connect_retries, retry_delay)
+        self._watchdog = threading.Thread(target=self._watch, name=f"ur-watchdog-{host}", daemon=True)
+        self._watchdog.start()
+
+    @classmethod
+    def from_config(cls, config: dict, ctx: Any) -> "URArm":
+        tcp = T_from_ur(config["tcp"]) if "tcp" in config else None
+        return cls(str(config["host"]), frequency=float(config.get("frequency", -1.0)),
+                   watchdog_hz=float(config.get("watchdog_hz", 10.0)), tcp=tcp,
+                   name=str(config.get("name", "arm")))
+
+    # ------------------------------------------------------------------ connection
+    def _connect(self, retries: int, delay: float) -> None:
+        last: Exception | None = None
+        for attempt in range(max(1, retries)):
+            try:
+                self._r = self._classes.receive(self.host, self._frequency)
+                self._c = self._classes.control(self.host, self._frequency)
+                self._io = self._classes.io(self.host) if self._classes.io else None
+                break
+            except RuntimeError as e:
+                last = e
+                if attempt + 1 < retries:
+                    time.sleep(delay)
+        else:
+            raise DeviceError(
+                f"cannot connect to the UR robot at {self.host}: {last}. If it is protective- or "
+                "emergency-stopped, clear that on the teach pendant first; check that the robot "
+                "is in remote control and that ports 30004/30003/29999 are reachable") from None
+        if self._watchdog_hz > 0:
+            self._c.setWatchdog(self._watchdog_hz)
+        if not np.allclose(self._tcp, np.eye(4)):
+            self._c.setTcp(T_to_ur(self._tcp))
+        self._read_fresh_state()
+
+    def _read_fresh_state(self) -> None:
+        bits = int(self._r.getSafetyStatusBits())
+        self._r.getActualQ()
+        self._r.getActualTCPPose()
+        self._lost_reason = None
+        self._state_known = True
+        self._last_bits = bits
+
+    def _watch(self) -> None:
+        period = 1.0 / (2.0 * self._watchdog_hz) if self._watchdog_hz > 0 else 0.05
+        while not self._stop_event.wait(period):
+            with self._lock:
+                if not self._state_known:
+                    continue
+                try:
+                    ok = bool(self._r.isConnected()) and bool(self._c.isConnected())
+                    if ok and self._watchdog_hz > 0:
+                        self._c.kickWatchdog()
+                except RuntimeError as e:
+                    ok, why = False, str(e)
+                else:
+                    why = "the RTDE connection dropped"
+                if not ok:
+                    self._state_known = False
+                    self._lost_reason = why
+
+    def reconnect(self) -> None:
+        """Reconnect after a loss; the state is trusted again only after a fresh read."""
+        with self._lock:
+            try:
+                ok = bool(self._r.reconnect()) and bool(self._c.reconnect())
+            except RuntimeError as e:
+                raise DeviceError(f"reconnect to {self.host} failed: {e}") from None
+            if not ok:
+                raise DeviceError(f"reconnect to {self.host} failed")
+            if self._watchdog_hz > 0:
+                self._c.setWatchdog(self._watchdog_hz)
+            self._read_fresh_state()
+
+    # ------------------------------------------------------------------ guards
+    def _guard(self) -> None:
+        if not self._state_known:
+            raise DeviceError(f"connection to the UR robot at {self.host} lost "
+                              f"({self._lost_reason or 'unknown reason'}); robot state unknown: "
+                              "no command sent. Check the robot, then reconnect")
+        bits = int(self._r.getSafetyStatusBits())
+        msg = safety.stop_message(bits)
+        if msg:
+            raise SafetyStopError(msg)
+
+    def _after(self, ok: bool, what: str) -> None:
+        if ok:
+            return
+        try:
+            bits = int(self._r.getSafetyStatusBits())
+        except RuntimeError:
+            bits = 0
+        msg = safety.stop_message(bits)
+        if msg:
+            raise SafetyStopError(f"{what} interrupted by {msg}")
+        if not (self._r.isConnected() and self._c.isConnected()):
+            self._state_known = False
+            self._lost_reason = f"connection lost during {what}"
+            raise DeviceError(f"connection to the UR robot lost during {what}; robot state unknown")
+        raise DeviceError(f"the UR controller refused {what}")
+
+    # ------------------------------------------------------------------ Arm
+    def move_joints(self, q, speed: float = 1.05, acceleration: float = 1.4) -> None:
+        with self._lock:
+            self._guard()
+            ok = self._c.moveJ([float(v) for v in np.asarray(q).reshape(6)], speed, acceleration)
+        self._after(bool(ok), "moveJ")
+
+    def move_linear(self, T_base_tcp, speed: float = 0.25, acceleration: float = 1.2) -> None:
+        with self._lock:
+            self._guard()
+            ok = self._c.moveL(T_to_ur(np.asarray(T_base_tcp)), speed, acceleration)
+        self._after(bool(ok), "moveL")
+
+    def pose(self) -> np.ndarray:
+        return T_from_ur(self._r.getActualTCPPose())
+
+    def joints(self) -> np.ndarray:
+        return np.asarray(self._r.getActualQ(), dtype=float)
+
+    def stop(self) -> None:
+        # No guard: stopping must always be attempted.
+        try:
+            self._c.stopL(2.0)
+            self._c.stopJ(2.0)
+        except RuntimeError:
+            pass
+
+    def set_tcp(self, T_flange_tcp) -> None:
+        with self._lock:
+            self._guard()
+            ok = self._c.setTcp(T_to_ur(np.asarray(T_flange_tcp)))
+            self._after(bool(ok), "setTcp")
+            self._tcp = np.asarray(T_flange_tcp, dtype=float).copy()
+
+    def tcp(self) -> np.ndarray:
+        return self._tcp.copy()
+
+    def set_payload(self, mass: float, cog=None) -> None:
+        cog = [0.0, 0.0, 0.0] if cog is None else [float(v) for v in np.asarray(cog).reshape(3)]
+        with self._lock:
+            self._guard()
+            self._after(bool(self._c.setPayload(float(mass), cog)), "setPayload")
+
+    def start_hand_guiding(self, free_axes: FreeAxes = FreeAxes.ALL) -> None:
+        with self._lock:
+            self._guard()
+            if tuple(free_axes) == tuple(FreeAxes.ALL):
+                ok = self._c.teachMode()
+            else:
+                ok = self._c.freedriveMode(list(free_axes), [0.0] * 6)
+            self._after(bool(ok), "hand-guiding")
+            self._hand_guiding = FreeAxes(free_axes)
+
+    def stop_hand_guiding(self) -> None:
+        with self._lock:
+            if self._hand_guiding is None:
+                return
+            if tuple(self._hand_guiding) == tuple(FreeAxes.ALL):
+                self._c.endTeachMode()
+            else:
+                self._c.endFreedriveMode()
+            self._hand_guiding = None
+
+    def status(self) -> ArmStatus:
+        try:
+            connected = self._state_known and bool(self._r.isConnected()) and bool(self._c.isConnected())
+            bits = int(self._r.getSafetyStatusBits())
+            speed = np.linalg.norm(np.asarray(self._r.getActualTCPSpeed(), float))
+        except RuntimeError as e:
+            return ArmStatus(connected=False, message=str(e))
+        msg = safety.stop_message(bits) or ("" if connected else
+                                            f"connection lost: {self._lost_reason or 'unknown'}")
+        return ArmStatus(connected=connected, moving=bool(speed > 1e-4),
+                         protective_stop=bool(bits & safety.PROTECTIVE),
+                         emergency_stop=bool(bits & safety.EMERGENCY),
+                         hand_guiding=self._hand_guiding is not None, safety_bits=bits,
+                         message=msg)
+
+    def inverse_kinematics(self, T_base_tcp, q_near=None) -> np.ndarray:
+        pose = T_to_ur(np.asarray(T_base_tcp))
+        qn = [float(v) for v in (self.joints() if q_near is None else np.asarray(q_near).reshape(6))]
+        with self._lock:
+            if not self._c.getInverseKinematicsHasSolution(pose, qn):
+                raise UnreachableError(f"pose {np.round(pose, 4).tolist()} has no IK solution "
+                                       "on the UR controller")
+            return np.asarray(self._c.getInverseKinematics(pose, qn), dtype=float)
+
+    def can_reach(self, T_base_tcp) -> bool:
+        try:
+            self.inverse_kinematics(T_base_tcp)
+        except UnreachableError:
+            return False
+        return bool(self._c.isPoseWithinSafetyLimits(T_to_ur(np.asarray(T_base_tcp))))
+
+    def read_tool_button(self, index: int = 0) -> bool:
+        """The tool's digital input ``index`` (0 or 1): an operator confirm button."""
+        return bool(self._r.getDigitalInState(TOOL_INPUT_BASE + index))
+
+    def describe(self) -> dict:
+        st = self.status()
+        return {"name": self.name, "backend": "ur", "host": self.host,
+                "state": "ok" if st.ok else (st.message or "not ok"),
+                "safety": safety.describe(st.safety_bits),
+                "joints": [round(float(v), 4) for v in self.joints()] if st.connected else None}
+
+    def close(self) -> None:
+        self._stop_event.set()
+        with self._lock:
+            try:
+                self.stop_hand_guiding()
+                self._c.disconnect()
+            except (RuntimeError, AttributeError):
+                pass
