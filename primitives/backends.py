@@ -16,6 +16,9 @@ from collections.abc import Callable
 BACKENDS: dict[tuple[str, str], str] = {
     ("arm", "ur"): "primitives.ur.arm:URArm.from_config",
     ("gripper", "robotiq"): "primitives.robotiq.gripper:RobotiqGripper.from_config",
+    ("rgbd", "replay"): "primitives.replay.rgbd:ReplayRGBDCamera.from_config",
+    ("rgbd", "realsense"): "primitives.realsense.rgbd:RealSenseRGBDCamera.from_config",
+    ("rgbd", "openni"): "primitives.openni.rgbd:OpenNIRGBDCamera.from_config",
     ("zoom_camera", "visca"): "primitives.visca.camera:ViscaZoomCamera.from_config",
 }
 

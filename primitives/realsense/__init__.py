@@ -1,0 +1,1 @@
+"""Intel RealSense RGB-D cameras (optional extra: ``pip install aimm[realsense]``)."""
