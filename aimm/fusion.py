@@ -1,0 +1,638 @@
+"""Fuse a rotating-laser scan with a camera image: colour for every laser point, and a 3D surface
+point, surface normal and a "why no data" code for every image pixel (seed 000 §III, Fig. 7-9).
+
+Why a mesh and not point splatting (the seed's fused image): the laser grid is coarser than the
+image (0.18-0.25 deg steps vs ~0.09 deg per pixel), so projecting points leaves most pixels empty
+and a click lands between points. The scan is already an ordered grid, so we triangulate it
+(neighbouring beams and platform steps), drop triangles that span a range jump (object edges,
+mixed ranges) and rasterise the rest into the image with a z-buffer and perspective-correct
+barycentric weights. Every covered pixel then gets the exact intersection of its ray with the
+scanned surface, and a normal interpolated from per-point normals fitted over the grid
+neighbourhood (robust to 1-2 mm range noise where a cross product of neighbours is not).
+
+Why a status per pixel: an operator who clicks on a black area (no laser return, the seed's Fig. 7),
+over-range background, an edge or outside the scan must be told so, not given a guessed point.
+Invalid laser cells are rasterised too (at the range of their nearest valid neighbour) so the page
+can say *why* a pixel has no data. The module is pure: numpy/OpenCV only, no devices.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from enum import IntEnum
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from aimm.errors import AimmError, InputFileError
+from aimm.geometry.camera import CameraIntrinsics
+from aimm.geometry.transforms import invert, transform_points
+from primitives.interfaces import LaserScan
+
+
+class PixelStatus(IntEnum):
+    OK = 0
+    OUTSIDE_SCAN = 1  # the laser never looked there (outside its field of view)
+    DARK_SURFACE = 2  # no laser return and the image is dark: black surfaces absorb the laser
+    NO_RETURN = 3  # no laser return from a bright area: over range, shiny or open space
+    EDGE = 4  # an object edge: range jump, mixed ranges or laser shadow
+
+
+REASONS = {
+    PixelStatus.OK: "laser data",
+    PixelStatus.OUTSIDE_SCAN: "outside the laser scan: the scanner did not look there",
+    PixelStatus.DARK_SURFACE: "dark surface: black areas give no laser return",
+    PixelStatus.NO_RETURN: "no laser return: over range, open space or a shiny surface",
+    PixelStatus.EDGE: "object edge or laser shadow: range jumps here, no reliable surface",
+}
+
+
+@dataclass
+class PixelSample:
+    """What the fused map knows about one pixel."""
+
+    u: int
+    v: int
+    status: PixelStatus
+    point: np.ndarray | None  # (3,) in the map's camera frame, m
+    normal: np.ndarray | None  # (3,) unit, pointing out of the surface toward the camera
+
+    @property
+    def ok(self) -> bool:
+        return self.status == PixelStatus.OK
+
+    @property
+    def reason(self) -> str:
+        return REASONS[self.status]
+
+
+@dataclass
+class FusedScan:
+    """A camera image with a 3D point, normal and status behind every pixel, and the coloured cloud.
+
+    ``points``/``normals`` are in the camera optical frame. ``T_base_camera`` (if known) maps
+    them into the robot base. The cloud arrays are in the laser frame.
+    """
+
+    image: np.ndarray  # (H, W, 3) uint8 BGR
+    intrinsics: CameraIntrinsics
+    T_camera_laser: np.ndarray
+    points: np.ndarray  # (H, W, 3) float32, nan where status != OK
+    normals: np.ndarray  # (H, W, 3) float32
+    status: np.ndarray  # (H, W) uint8 PixelStatus
+    cloud_points: np.ndarray  # (N, 3) valid laser points, laser frame
+    cloud_colors: np.ndarray  # (N, 3) uint8 BGR (grey 128 where the camera cannot see the point)
+    cloud_colored: np.ndarray  # (N,) bool: seen by the camera
+    cloud_normals: np.ndarray  # (N, 3) laser frame, nan where too few neighbours
+    T_base_camera: np.ndarray | None = None
+    method: str = "mesh"
+    meta: dict = field(default_factory=dict)
+    _nearest: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.status.shape
+
+    def coverage(self) -> float:
+        """Fraction of image pixels with laser data."""
+        return float(np.mean(self.status == PixelStatus.OK))
+
+    def status_counts(self) -> dict[str, int]:
+        return {s.name: int(np.sum(self.status == s)) for s in PixelStatus}
+
+    def sample(self, u: float, v: float) -> PixelSample:
+        """The pixel under image coordinates (u, v) (pixel centres at integers)."""
+        H, W = self.shape
+        iu, iv = int(round(float(u))), int(round(float(v)))
+        if not (0 <= iu < W and 0 <= iv < H):
+            raise AimmError(f"pixel ({u:.0f}, {v:.0f}) is outside the {W}x{H} image")
+        st = PixelStatus(int(self.status[iv, iu]))
+        if st != PixelStatus.OK:
+            return PixelSample(iu, iv, st, None, None)
+        return PixelSample(iu, iv, st, self.points[iv, iu].astype(float),
+                           self.normals[iv, iu].astype(float))
+
+    def nearest_ok(self, u: float, v: float) -> tuple[int, int] | None:
+        """Nearest pixel with laser data (for a "did you mean" suggestion), or None."""
+        from scipy.ndimage import distance_transform_edt
+
+        if self._nearest is None:
+            ok = self.status == PixelStatus.OK
+            if not ok.any():
+                return None
+            _, idx = distance_transform_edt(~ok, return_indices=True)
+            self._nearest = (idx[0], idx[1])
+        H, W = self.shape
+        iu = int(np.clip(round(float(u)), 0, W - 1))
+        iv = int(np.clip(round(float(v)), 0, H - 1))
+        return int(self._nearest[1][iv, iu]), int(self._nearest[0][iv, iu])
+
+    def to_base(self, point_cam: np.ndarray, normal_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.T_base_camera is None:
+            raise AimmError("the fused scan has no T_base_camera: calibrate robot-laser first")
+        T = self.T_base_camera
+        return transform_points(T, point_cam[None])[0], T[:3, :3] @ normal_cam
+
+    # ------------------------------------------------------------------------------- files
+
+    def save(self, path: str | Path) -> Path:
+        """Write an ``.npz`` (atomic: temp file then rename)."""
+        import os
+
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        meta = dict(self.meta, method=self.method, camera_name=self.intrinsics.name,
+                    distortion_model=self.intrinsics.distortion_model)
+        np.savez(tmp, image=self.image, K=self.intrinsics.K, D=self.intrinsics.D,
+                 size=np.array([self.intrinsics.width, self.intrinsics.height]),
+                 T_camera_laser=self.T_camera_laser,
+                 T_base_camera=self.T_base_camera if self.T_base_camera is not None else np.full((4, 4), np.nan),
+                 points=self.points, normals=self.normals, status=self.status,
+                 cloud_points=self.cloud_points, cloud_colors=self.cloud_colors,
+                 cloud_colored=self.cloud_colored, cloud_normals=self.cloud_normals,
+                 meta=np.array(json.dumps(meta)))
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "FusedScan":
+        path = Path(path)
+        try:
+            z = np.load(path, allow_pickle=False)
+            W, H = (int(x) for x in z["size"])
+            meta = json.loads(str(z["meta"]))
+            intr = CameraIntrinsics(W, H, z["K"], z["D"], meta.get("camera_name", "camera"),
+                                    meta.get("distortion_model", "plumb_bob"))
+            Tb = z["T_base_camera"]
+            fs = cls(image=z["image"], intrinsics=intr, T_camera_laser=z["T_camera_laser"],
+                     points=z["points"], normals=z["normals"], status=z["status"],
+                     cloud_points=z["cloud_points"], cloud_colors=z["cloud_colors"],
+                     cloud_colored=z["cloud_colored"], cloud_normals=z["cloud_normals"],
+                     T_base_camera=None if np.isnan(Tb).any() else Tb,
+                     method=meta.get("method", "mesh"), meta=meta)
+        except FileNotFoundError:
+            raise InputFileError.at(path, "no such fused-scan file") from None
+        except (KeyError, ValueError, OSError) as e:
+            raise InputFileError.at(path, f"not a fused-scan .npz ({e})") from None
+        if fs.image.shape[:2] != (H, W) or fs.points.shape != (H, W, 3) or fs.status.shape != (H, W):
+            raise InputFileError.at(path, "fused-scan arrays do not match the image size")
+        return fs
+
+    def write_ply(self, path: str | Path, *, frame: str = "laser", binary: bool = True) -> Path:
+        """Export the coloured cloud (x y z nx ny nz red green blue) as PLY, in the laser frame or
+        ``frame="base"`` (needs T_base_camera)."""
+        P, N = self.cloud_points, self.cloud_normals
+        if frame == "base":
+            if self.T_base_camera is None:
+                raise AimmError("no T_base_camera in this fused scan: cannot export in the base frame")
+            T = self.T_base_camera @ self.T_camera_laser
+            P, N = transform_points(T, P), N @ T[:3, :3].T
+        elif frame != "laser":
+            raise AimmError(f"unknown PLY frame '{frame}' (laser or base)")
+        rgb = self.cloud_colors[:, ::-1]
+        return write_ply(path, P, colors_rgb=rgb, normals=np.nan_to_num(N), binary=binary)
+
+
+def write_ply(path: str | Path, points: np.ndarray, colors_rgb: np.ndarray | None = None,
+              normals: np.ndarray | None = None, binary: bool = True) -> Path:
+    """Write a PLY point cloud (uses aimm.pointcloud when available)."""
+    try:  # E1's PLY I/O, when present, is the project's one PLY writer
+        from aimm import pointcloud  # type: ignore[attr-defined]
+
+        if hasattr(pointcloud, "write_ply"):
+            return _call_pointcloud_writer(pointcloud.write_ply, path, points, colors_rgb, normals, binary)
+    except ImportError:
+        pass
+    return _write_ply_local(path, points, colors_rgb, normals, binary)
+
+
+def _call_pointcloud_writer(fn, path, points, colors_rgb, normals, binary) -> Path:
+    import inspect
+
+    params = inspect.signature(fn).parameters
+    kw = {}
+    if "colors" in params and colors_rgb is not None:
+        kw["colors"] = colors_rgb
+    if "normals" in params and normals is not None:
+        kw["normals"] = normals
+    if "binary" in params:
+        kw["binary"] = binary
+    if colors_rgb is not None and "colors" not in params:
+        return _write_ply_local(path, points, colors_rgb, normals, binary)
+    fn(path, points, **kw)
+    return Path(path)
+
+
+def _write_ply_local(path, points, colors_rgb, normals, binary) -> Path:
+    import os
+
+    path = Path(path)
+    P = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    fields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
+    cols = [P]
+    if normals is not None:
+        fields += [("nx", "f4"), ("ny", "f4"), ("nz", "f4")]
+    if colors_rgb is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rec = np.empty(len(P), dtype=[(n, "<" + t) for n, t in fields])
+    rec["x"], rec["y"], rec["z"] = P[:, 0], P[:, 1], P[:, 2]
+    if normals is not None:
+        Nn = np.asarray(normals, dtype=np.float32)
+        rec["nx"], rec["ny"], rec["nz"] = Nn[:, 0], Nn[:, 1], Nn[:, 2]
+    if colors_rgb is not None:
+        C = np.asarray(colors_rgb, dtype=np.uint8)
+        rec["red"], rec["green"], rec["blue"] = C[:, 0], C[:, 1], C[:, 2]
+    ply_type = {"f4": "float", "u1": "uchar"}
+    header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
+              "comment aimm fused scan", f"element vertex {len(P)}"]
+    header += [f"property {ply_type[t]} {n}" for n, t in fields] + ["end_header"]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        if binary:
+            f.write(rec.tobytes())
+        else:
+            for r in rec:
+                f.write((" ".join(f"{x:.6f}" if isinstance(x, np.floating) else str(int(x))
+                                  for x in r) + "\n").encode("ascii"))
+    os.replace(tmp, path)
+    return path
+
+
+# ------------------------------------------------------------------------------ laser grid
+
+
+def _rotz(a):
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _direction_models(beam: np.ndarray, platform: np.ndarray) -> dict[str, np.ndarray]:
+    b, p = np.meshgrid(beam, platform, indexing="ij")
+    cb, sb, cp, sp = np.cos(b), np.sin(b), np.cos(p), np.sin(p)
+    return {
+        # vertical line scan rotating about the vertical axis (the seed's Fig. 1)
+        "vertical_line_yaw": np.stack([cb * cp, cb * sp, sb], -1),
+        "vertical_line_yaw_down": np.stack([cb * cp, cb * sp, -sb], -1),
+        # horizontal line scan nodding about y (tilting scanners)
+        "horizontal_line_pitch": np.stack([cb * cp, sb, -cb * sp], -1),
+        "horizontal_line_pitch_up": np.stack([cb * cp, sb, cb * sp], -1),
+    }
+
+
+def beam_directions(scan: LaserScan) -> tuple[np.ndarray, str]:
+    """Unit beam direction of every grid cell (rows, cols, 3), also where there was no return.
+
+    The scanner's angle convention is identified from the valid points (several rotating-scanner
+    conventions are tried); if none fits to 0.5 deg, invalid cells take the direction of their
+    nearest valid neighbour (only used to say *why* a pixel has no data).
+    """
+    valid = scan.valid & np.isfinite(scan.points).all(-1)
+    if not valid.any():
+        return _direction_models(scan.beam_angles, scan.platform_angles)["vertical_line_yaw"], "none"
+    P = scan.points[valid]
+    dv = P / np.linalg.norm(P, axis=1, keepdims=True)
+    best, best_err = None, np.inf
+    for name, D in _direction_models(scan.beam_angles, scan.platform_angles).items():
+        if D.shape[:2] != valid.shape:
+            continue
+        err = float(np.median(np.arccos(np.clip(np.sum(D[valid] * dv, 1), -1, 1))))
+        if err < best_err:
+            best, best_err = (D, name), err
+    if best is not None and best_err < np.deg2rad(0.5):
+        return best
+    from scipy.ndimage import distance_transform_edt
+
+    D = np.zeros(valid.shape + (3,))
+    D[valid] = dv
+    _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
+    return D[ii, jj], "nearest_valid"
+
+
+def laser_normals(scan: LaserScan, window: int = 2, jump_factor: float = 10.0) -> np.ndarray:
+    """Per-point normals (rows, cols, 3) in the laser frame, fitted by PCA over the
+    (2*window+1)^2 grid neighbourhood, skipping neighbours across a range jump. Oriented toward
+    the scanner; nan where invalid or fewer than 4 neighbours."""
+    P = np.where(scan.valid[..., None], scan.points, np.nan).astype(np.float64)
+    R, C = scan.valid.shape
+    r = np.linalg.norm(P, axis=-1)
+    step = _angular_step(scan)
+    Pp = np.pad(P, ((window, window), (window, window), (0, 0)), constant_values=np.nan)
+    rp = np.pad(r, window, constant_values=np.nan)
+    # sums of centred coordinates and their products (6 unique second moments)
+    s = [np.zeros((R, C)) for _ in range(9)]
+    n = np.zeros((R, C))
+    rstep = r * step * jump_factor
+    for di in range(-window, window + 1):
+        for dj in range(-window, window + 1):
+            if di == 0 and dj == 0:
+                continue
+            Q = Pp[window + di:window + di + R, window + dj:window + dj + C]
+            rq = rp[window + di:window + di + R, window + dj:window + dj + C]
+            lim = np.maximum(0.01, rstep * max(abs(di), abs(dj)))
+            with np.errstate(invalid="ignore"):
+                use = np.abs(rq - r) < lim  # False where either is nan
+            dx = np.where(use, Q[..., 0] - P[..., 0], 0.0)
+            dy = np.where(use, Q[..., 1] - P[..., 1], 0.0)
+            dz = np.where(use, Q[..., 2] - P[..., 2], 0.0)
+            s[0] += dx; s[1] += dy; s[2] += dz
+            s[3] += dx * dx; s[4] += dx * dy; s[5] += dx * dz
+            s[6] += dy * dy; s[7] += dy * dz; s[8] += dz * dz
+            n += use
+    n += 1.0  # the centre point itself (all deltas zero)
+    ok = np.isfinite(r) & (n >= 4)
+    out = np.full((R, C, 3), np.nan)
+    if not ok.any():
+        return out
+    k = n[ok]
+    mx, my, mz = s[0][ok] / k, s[1][ok] / k, s[2][ok] / k
+    a = s[3][ok] / k - mx * mx
+    b = s[4][ok] / k - mx * my
+    c = s[5][ok] / k - mx * mz
+    d = s[6][ok] / k - my * my
+    e = s[7][ok] / k - my * mz
+    f = s[8][ok] / k - mz * mz
+    nrm = _smallest_eigvec(a, b, c, d, e, f)
+    flip = np.sum(nrm * P[ok], axis=1) > 0  # must face the scanner at the origin
+    nrm[flip] *= -1
+    out[ok] = nrm
+    return out
+
+
+def _smallest_eigvec(a, b, c, d, e, f) -> np.ndarray:
+    """Eigenvector of the smallest eigenvalue of symmetric [[a b c][b d e][c e f]], vectorised
+    (closed-form eigenvalue, then the best-conditioned cross product of rows of A - lambda I)."""
+    q = (a + d + f) / 3.0
+    p1 = b * b + c * c + e * e
+    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
+    p = np.sqrt(np.maximum(p2 / 6.0, 1e-300))
+    ia, id_, if_ = (a - q) / p, (d - q) / p, (f - q) / p
+    ib, ic, ie = b / p, c / p, e / p
+    detB = ia * (id_ * if_ - ie * ie) - ib * (ib * if_ - ie * ic) + ic * (ib * ie - id_ * ic)
+    phi = np.arccos(np.clip(detB / 2.0, -1.0, 1.0)) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)  # the smallest root
+    r0 = np.stack([a - lam, b, c], 1)
+    r1 = np.stack([b, d - lam, e], 1)
+    r2 = np.stack([c, e, f - lam], 1)
+    cands = [np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)]
+    norms = np.stack([np.einsum("ij,ij->i", v, v) for v in cands], 1)
+    best = np.argmax(norms, 1)
+    v = np.where((best == 0)[:, None], cands[0], np.where((best == 1)[:, None], cands[1], cands[2]))
+    ln = np.sqrt(np.max(norms, 1))
+    out = np.full(v.shape, np.nan)
+    good = ln > 1e-30
+    out[good] = v[good] / ln[good, None]
+    return out
+
+
+def _angular_step(scan: LaserScan) -> float:
+    steps = [np.median(np.abs(np.diff(a))) for a in (scan.beam_angles, scan.platform_angles) if len(a) > 1]
+    return float(max(steps)) if steps else np.deg2rad(0.25)
+
+
+# ---------------------------------------------------------------------------- rasteriser
+
+
+def _min3(A: np.ndarray) -> np.ndarray:  # column-wise: much faster than A.min(1) on (N, 3)
+    return np.minimum(np.minimum(A[:, 0], A[:, 1]), A[:, 2])
+
+
+def _max3(A: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(A[:, 0], A[:, 1]), A[:, 2])
+
+
+def _rasterize(u: np.ndarray, v: np.ndarray, z: np.ndarray, tris: np.ndarray, key_offset: np.ndarray,
+               W: int, H: int, max_px: int = 64):
+    """Z-buffered rasterisation of triangles given projected vertices.
+
+    Returns (tri_img (H*W,) int, bary (H*W, 3) perspective-correct weights, depth (H*W,)).
+    The z-buffer key is depth + key_offset[tri], so lower-priority triangles (edges, holes) never
+    hide real surface.
+    """
+    U, V, Z = u[tris], v[tris], z[tris]
+    ok = np.isfinite(_min3(U) + _min3(V)) & (_min3(Z) > 1e-6)
+    U = np.where(ok[:, None], U, 0.0)
+    V = np.where(ok[:, None], V, 0.0)
+    u0 = np.ceil(_min3(U))
+    u1 = np.floor(_max3(U))
+    v0 = np.ceil(_min3(V))
+    v1 = np.floor(_max3(V))
+    u0, v0 = np.maximum(u0, 0), np.maximum(v0, 0)
+    u1, v1 = np.minimum(u1, W - 1), np.minimum(v1, H - 1)
+    w = u1 - u0 + 1
+    h = v1 - v0 + 1
+    ok &= (w >= 1) & (h >= 1) & (w <= max_px) & (h <= max_px)
+    den = (V[:, 1] - V[:, 2]) * (U[:, 0] - U[:, 2]) + (U[:, 2] - U[:, 1]) * (V[:, 0] - V[:, 2])
+    ok &= np.abs(den) > 1e-9
+    idx = np.nonzero(ok)[0]
+    cw = 1 << np.ceil(np.log2(w[idx])).astype(int)
+    ch = 1 << np.ceil(np.log2(h[idx])).astype(int)
+    pix_all, key_all, tri_all, b_all = [], [], [], []
+    cls = cw * 1024 + ch
+    for c in np.unique(cls):
+        sel = idx[cls == c]
+        gw, gh = int(c // 1024), int(c % 1024)
+        oy, ox = np.mgrid[0:gh, 0:gw]
+        ox, oy = ox.ravel().astype(np.float32), oy.ravel().astype(np.float32)
+        px = u0[sel, None].astype(np.float32) + ox
+        py = v0[sel, None].astype(np.float32) + oy
+        inb = (px <= u1[sel, None]) & (py <= v1[sel, None])
+        Us, Vs, Zs = U[sel].astype(np.float32), V[sel].astype(np.float32), Z[sel].astype(np.float32)
+        dn = den[sel, None].astype(np.float32)
+        l0 = ((Vs[:, 1:2] - Vs[:, 2:3]) * (px - Us[:, 2:3]) + (Us[:, 2:3] - Us[:, 1:2]) * (py - Vs[:, 2:3])) / dn
+        l1 = ((Vs[:, 2:3] - Vs[:, 0:1]) * (px - Us[:, 2:3]) + (Us[:, 0:1] - Us[:, 2:3]) * (py - Vs[:, 2:3])) / dn
+        l2 = 1.0 - l0 - l1
+        eps = -1e-4
+        inside = inb & (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
+        ti, ci = np.nonzero(inside)
+        if len(ti) == 0:
+            continue
+        q0 = l0[ti, ci] / Zs[ti, 0]
+        q1 = l1[ti, ci] / Zs[ti, 1]
+        q2 = l2[ti, ci] / Zs[ti, 2]
+        s = q0 + q1 + q2
+        depth = 1.0 / s
+        t_glob = sel[ti]
+        pix_all.append(py[ti, ci].astype(np.int64) * W + px[ti, ci].astype(np.int64))
+        key_all.append(depth.astype(np.float64) + key_offset[t_glob])
+        tri_all.append(t_glob)
+        b_all.append(np.stack([q0 / s, q1 / s, q2 / s], 1))
+    tri_img = np.full(H * W, -1, np.int64)
+    bary = np.zeros((H * W, 3), np.float32)
+    depth_img = np.full(H * W, np.inf)
+    if not pix_all:
+        return tri_img, bary, depth_img
+    pix = np.concatenate(pix_all)
+    key = np.concatenate(key_all)
+    tri = np.concatenate(tri_all)
+    b = np.concatenate(b_all)
+    zbuf = np.full(H * W, np.inf)
+    np.minimum.at(zbuf, pix, key)
+    win = np.nonzero(key == zbuf[pix])[0]
+    _, first = np.unique(pix[win], return_index=True)
+    win = win[first]
+    tri_img[pix[win]] = tri[win]
+    bary[pix[win]] = b[win]
+    depth_img[pix[win]] = key[win] - key_offset[tri[win]]
+    return tri_img, bary, depth_img
+
+
+# ------------------------------------------------------------------------------- fusion
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def fuse(scan: LaserScan, image: np.ndarray, intrinsics: CameraIntrinsics, T_camera_laser: np.ndarray,
+         *, method: str = "mesh", T_base_camera: np.ndarray | None = None, dark_threshold: int = 40,
+         normal_window: int = 2, jump_factor: float = 10.0, meta: dict | None = None) -> FusedScan:
+    """Fuse one scan with one image taken from ``T_camera_laser`` (maps laser points to camera).
+
+    ``method="mesh"`` (default): triangulated scan grid rasterised into the image (see module doc).
+    ``method="seed"``: the seed paper's fusion: each laser point projected to its nearest pixel,
+    nothing in between (kept to compare against in benchmarks).
+    """
+    if method not in ("mesh", "seed"):
+        raise AimmError(f"unknown fusion method '{method}' (mesh or seed)")
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    H, W = image.shape[:2]
+    if (W, H) != (intrinsics.width, intrinsics.height):
+        raise AimmError(f"image is {W}x{H} but the camera intrinsics are for "
+                        f"{intrinsics.width}x{intrinsics.height}")
+    R_, C_ = scan.valid.shape
+    valid = scan.valid & np.isfinite(scan.points).all(-1)
+    P_l = np.where(valid[..., None], scan.points, np.nan).astype(np.float64)
+    normals_l = laser_normals(scan, normal_window, jump_factor) if valid.any() else np.full(P_l.shape, np.nan)
+    P_c = transform_points(T_camera_laser, P_l.reshape(-1, 3))
+    N_c = normals_l.reshape(-1, 3) @ T_camera_laser[:3, :3].T
+    grey = _grey(image)
+
+    if method == "seed":
+        pts_img, nrm_img, status, depth_img = _splat(P_c, N_c, intrinsics, W, H)
+    else:
+        pts_img, nrm_img, status, depth_img = _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser,
+                                                   intrinsics, W, H, grey, dark_threshold, jump_factor)
+
+    # colour each valid laser point from the pixel it projects to, if the camera sees it
+    vp = valid.reshape(-1)
+    Pv = P_c[vp]
+    uv = intrinsics.project(Pv)
+    with np.errstate(invalid="ignore"):
+        iu = np.round(uv[:, 0])
+        iv = np.round(uv[:, 1])
+        inimg = np.isfinite(iu) & (iu >= 0) & (iu < W) & (iv >= 0) & (iv < H) & (Pv[:, 2] > 0)
+    iu = np.where(inimg, iu, 0).astype(np.int64)
+    iv = np.where(inimg, iv, 0).astype(np.int64)
+    zb = depth_img.reshape(H, W)[iv, iu]
+    tol = np.maximum(0.01, 0.02 * Pv[:, 2])
+    seen = inimg & (~np.isfinite(zb) | (Pv[:, 2] <= zb + tol))
+    colors = np.full((len(Pv), 3), 128, np.uint8)
+    colors[seen] = image[iv[seen], iu[seen]]
+    return FusedScan(image=image.copy(), intrinsics=intrinsics, T_camera_laser=np.asarray(T_camera_laser, float),
+                     points=pts_img, normals=nrm_img, status=status,
+                     cloud_points=P_l.reshape(-1, 3)[vp].astype(np.float32), cloud_colors=colors,
+                     cloud_colored=seen, cloud_normals=normals_l.reshape(-1, 3)[vp].astype(np.float32),
+                     T_base_camera=None if T_base_camera is None else np.asarray(T_base_camera, float),
+                     method=method, meta=dict(meta or {}, scan_shape=[R_, C_]))
+
+
+def _splat(P_c, N_c, intr, W, H):
+    ok = np.isfinite(P_c).all(1) & (P_c[:, 2] > 0)
+    uv = np.full((len(P_c), 2), np.nan)
+    uv[ok] = intr.project(P_c[ok])
+    with np.errstate(invalid="ignore"):
+        iu, iv = np.round(uv[:, 0]), np.round(uv[:, 1])
+        ok &= (iu >= 0) & (iu < W) & (iv >= 0) & (iv < H)
+    idx = np.nonzero(ok)[0]
+    pix = iv[idx].astype(np.int64) * W + iu[idx].astype(np.int64)
+    zbuf = np.full(H * W, np.inf)
+    np.minimum.at(zbuf, pix, P_c[idx, 2])
+    win = idx[P_c[idx, 2] == zbuf[pix]]
+    pw = iv[win].astype(np.int64) * W + iu[win].astype(np.int64)
+    pts = np.full((H * W, 3), np.nan, np.float32)
+    nrm = np.full((H * W, 3), np.nan, np.float32)
+    pts[pw] = P_c[win]
+    nrm[pw] = N_c[win]
+    status = np.where(np.isfinite(pts[:, 0]), PixelStatus.OK, PixelStatus.NO_RETURN).astype(np.uint8)
+    return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), zbuf
+
+
+def _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser, intr, W, H, grey, dark_threshold, jump_factor):
+    R_, C_ = valid.shape
+    # every cell gets a position: invalid cells along their beam at the nearest valid range
+    dirs, _model = beam_directions(scan)
+    r = np.linalg.norm(P_l, axis=-1)
+    if valid.any():
+        from scipy.ndimage import distance_transform_edt
+
+        _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
+        r_fill = np.where(valid, r, r[ii, jj])
+    else:
+        r_fill = np.full(valid.shape, 2.0)
+    P_all_l = np.where(valid[..., None], P_l, dirs * r_fill[..., None])
+    P_all_c = transform_points(T_camera_laser, P_all_l.reshape(-1, 3))
+    uv = np.full((len(P_all_c), 2), np.nan)
+    front = P_all_c[:, 2] > 1e-6
+    uv[front] = intr.project(P_all_c[front])
+
+    idx = np.arange(R_ * C_).reshape(R_, C_)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([d, c, b], 1)])
+    vflat = valid.ravel()
+    rf = r_fill.ravel()
+    vt = vflat[tris]
+    tv = vt[:, 0] & vt[:, 1] & vt[:, 2]
+    rt = rf[tris]
+    step = _angular_step(scan)
+    lim = np.maximum(0.01, jump_factor * (rt[:, 0] + rt[:, 1] + rt[:, 2]) / 3.0 * step)
+    cont = (_max3(rt) - _min3(rt)) < lim
+    kind = np.where(tv & cont, 0, np.where(tv, 1, 2))  # 0 surface, 1 edge, 2 hole
+    key_offset = kind * 1.0e3
+    tri_img, bary, depth = _rasterize(uv[:, 0], uv[:, 1], P_all_c[:, 2], tris, key_offset, W, H)
+
+    covered = tri_img >= 0
+    tk = np.where(covered, kind[np.maximum(tri_img, 0)], -1)
+    surf = tk == 0
+    tv_idx = tris[tri_img[surf]]  # (n, 3)
+    bw = bary[surf].astype(np.float64)
+    pts = np.full((H * W, 3), np.nan, np.float32)
+    nrm = np.full((H * W, 3), np.nan, np.float32)
+    pts[surf] = np.einsum("nk,nkj->nj", bw, P_all_c[tv_idx])
+    Nk = N_c[tv_idx]
+    Nk = np.where(np.isfinite(Nk), Nk, 0.0)
+    nn = np.einsum("nk,nkj->nj", bw, Nk)
+    ln = np.linalg.norm(nn, axis=1)
+    good = ln > 0.3
+    nn[good] /= ln[good, None]
+    nn[~good] = np.nan
+    # orient toward the camera
+    flip = np.sum(nn * pts[surf], axis=1) > 0
+    nn[flip] *= -1
+    nrm[surf] = nn
+    status = np.full(H * W, PixelStatus.OUTSIDE_SCAN, np.uint8)
+    status[surf] = PixelStatus.OK
+    status[tk == 1] = PixelStatus.EDGE
+    dark = grey.reshape(-1) < dark_threshold
+    hole = tk == 2
+    status[hole & dark] = PixelStatus.DARK_SURFACE
+    status[hole & ~dark] = PixelStatus.NO_RETURN
+    # a surface pixel whose normal could not be fitted is not a usable click target
+    bad = surf.copy()
+    bad[surf] = ~good
+    status[bad] = PixelStatus.EDGE
+    pts[bad] = np.nan
+    depth = np.where(surf & ~bad, depth, np.inf)
+    return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), depth
+
+
+def T_base_camera_from(T_base_laser: np.ndarray, T_camera_laser: np.ndarray) -> np.ndarray:
+    """Camera pose in the base from the robot-laser calibration and the laser-camera extrinsics."""
+    return np.asarray(T_base_laser) @ invert(np.asarray(T_camera_laser))
