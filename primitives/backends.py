@@ -14,6 +14,9 @@ from collections.abc import Callable
 
 # (kind, backend) -> "module:callable"
 BACKENDS: dict[tuple[str, str], str] = {
+    ("arm", "sim"): "primitives.sim.arm:from_config",
+    ("gripper", "sim"): "primitives.sim.gripper:from_config",
+    ("platform", "sim"): "primitives.sim.platform:from_config",
     ("arm", "ur"): "primitives.ur.arm:URArm.from_config",
     ("gripper", "robotiq"): "primitives.robotiq.gripper:RobotiqGripper.from_config",
     ("rgbd", "replay"): "primitives.replay.rgbd:ReplayRGBDCamera.from_config",
