@@ -1,0 +1,76 @@
+"""gripper_open / gripper_close: the gripper primitives as skills, for task scripts.
+
+Closing can state what it expects (an object or nothing), so a task notices a missed part at the
+step that missed it instead of three steps later.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from skills.base import Skill, SkillParams, SkillResult
+from skills.failures import SkillFailure, execution, postcondition
+
+
+class GripperOpenParams(SkillParams):
+    speed: float = Field(0.1, gt=0, le=0.5, description="m/s")
+    force: float = Field(20.0, gt=0, le=300.0, description="N")
+
+
+class GripperCloseParams(SkillParams):
+    width: float = Field(0.0, ge=0, le=0.3, description="target opening, m")
+    speed: float = Field(0.1, gt=0, le=0.5)
+    force: float = Field(40.0, gt=0, le=300.0)
+    expect: Literal["any", "object", "empty"] = "any"
+    object: str = Field("part", description="name recorded in the world model when held")
+
+
+class GripperOpen(Skill):
+    name = "gripper_open"
+    description = "Open the gripper fully (releases any held object)."
+    Params = GripperOpenParams
+    needs = ("gripper",)
+    teachable = True
+
+    def execute(self, ctx, p: GripperOpenParams) -> SkillResult:
+        r = ctx.gripper.open(speed=p.speed, force=p.force)
+        if r.fault:
+            raise execution("gripper.fault", f"gripper fault: {r.fault}",
+                            recovery="check the gripper cable and re-activate it", skill=self.name)
+        ctx.world_model.held_object = None
+        return SkillResult(outputs={"width": r.width})
+
+    def simulate(self, ctx, p) -> None:
+        ctx.world_model.held_object = None
+
+
+class GripperClose(Skill):
+    name = "gripper_close"
+    description = "Close the gripper toward a width; optionally expect an object (or none)."
+    Params = GripperCloseParams
+    needs = ("gripper",)
+    teachable = True
+
+    def execute(self, ctx, p: GripperCloseParams) -> SkillResult:
+        r = ctx.gripper.grasp(width=p.width, speed=p.speed, force=p.force)
+        if r.fault:
+            raise execution("gripper.fault", f"gripper fault: {r.fault}",
+                            recovery="check the gripper cable and re-activate it", skill=self.name)
+        ctx.world_model.held_object = p.object if r.object_detected else None
+        return SkillResult(outputs={"width": r.width, "object_detected": r.object_detected})
+
+    def postconditions(self, ctx, p: GripperCloseParams, result) -> list[SkillFailure]:
+        detected = result.outputs["object_detected"]
+        if p.expect == "object" and not detected:
+            return [postcondition("gripper.no_object", "the gripper closed on nothing",
+                                  recovery="check a part is between the fingers", skill=self.name)]
+        if p.expect == "empty" and detected:
+            return [postcondition("gripper.unexpected_object", "the gripper holds something",
+                                  recovery="remove the object from the fingers", skill=self.name)]
+        return []
+
+    def simulate(self, ctx, p: GripperCloseParams) -> None:
+        if p.expect == "object":
+            ctx.world_model.held_object = p.object

@@ -1,0 +1,149 @@
+"""Where skills are found: the ``aimm.skills`` entry-point group, plus the ``skills`` package.
+
+Why both: entry points let any installed package add skills (``name = "module:Class"`` under
+``[project.entry-points."aimm.skills"]``). But an editable install only sees entry points that
+existed when it was last installed, so a new skill module in ``skills/`` would be invisible until
+``pip install -e .`` is re-run. The registry therefore also scans the modules of the ``skills``
+package itself for ``Skill`` subclasses. A module that fails to import never hides the others:
+its error is kept and shown by ``aimm skills``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import inspect
+import pkgutil
+from typing import Any
+
+from aimm.errors import AimmError
+from skills.base import Skill
+
+GROUP = "aimm.skills"
+# modules of the skills package that are framework, not skills
+_CORE = {"base", "failures", "context", "registry", "world_model", "lifecycle", "testing"}
+
+_skills: dict[str, type[Skill]] = {}
+_errors: dict[str, str] = {}  # source (entry point or module) -> import error
+_extra: dict[str, type[Skill]] = {}  # registered at run time (tests, plugins)
+_loaded = False
+
+
+class UnknownSkillError(AimmError):
+    def __init__(self, name: str, known: list[str]) -> None:
+        self.name = name
+        self.known = known
+        import difflib
+
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f" — did you mean '{close[0]}'?" if close else ""
+        super().__init__(f"unknown skill '{name}'{hint} (known: {', '.join(known) or 'none'})")
+
+
+def _load_object(target: str) -> Any:
+    module, _, attr = target.partition(":")
+    obj = importlib.import_module(module)
+    for part in attr.split(".") if attr else ():
+        obj = getattr(obj, part)
+    return obj
+
+
+def _add(cls: Any, source: str) -> None:
+    if not (inspect.isclass(cls) and issubclass(cls, Skill) and cls is not Skill and cls.name):
+        _errors[source] = f"{source} is not a Skill subclass with a name"
+        return
+    other = _skills.get(cls.name)
+    if other is not None and other is not cls:
+        # two different classes claim one name: keep the first, report the clash
+        _errors[source] = (f"skill name '{cls.name}' of {cls.__module__}.{cls.__qualname__} "
+                           f"clashes with {other.__module__}.{other.__qualname__}")
+        return
+    _skills[cls.name] = cls
+
+
+def _scan_package() -> None:
+    import skills as pkg
+
+    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
+        if info.name in _CORE or info.name.startswith("_"):
+            continue
+        modname = f"skills.{info.name}"
+        try:
+            module = importlib.import_module(modname)
+        except Exception as e:  # noqa: BLE001 - one broken module must not hide the others
+            _errors[modname] = f"{type(e).__name__}: {e}"
+            continue
+        for _, obj in inspect.getmembers(module, inspect.isclass):
+            if (issubclass(obj, Skill) and obj is not Skill and obj.__module__ == modname
+                    and getattr(obj, "name", "")):
+                _add(obj, modname)
+
+
+def _entry_points() -> list[Any]:
+    try:
+        return list(importlib.metadata.entry_points(group=GROUP))
+    except Exception:  # noqa: BLE001
+        return []
+
+
+def load(force: bool = False) -> None:
+    global _loaded
+    if _loaded and not force:
+        return
+    _skills.clear()
+    _errors.clear()
+    for ep in _entry_points():
+        try:
+            cls = ep.load()
+        except Exception as e:  # noqa: BLE001
+            _errors[f"entry point {ep.name} = {ep.value}"] = f"{type(e).__name__}: {e}"
+            continue
+        _add(cls, f"entry point {ep.name}")
+        if getattr(cls, "name", None) and cls.name != ep.name and cls.name in _skills:
+            _skills.setdefault(ep.name, cls)  # alias: the entry point name also finds it
+    _scan_package()
+    for cls in _extra.values():
+        _skills[cls.name] = cls
+    _loaded = True
+
+
+def get(name: str) -> type[Skill]:
+    """The skill class registered under ``name``; ``UnknownSkillError`` lists the known ones."""
+    cls = _extra.get(name) or _skills.get(name)
+    if cls is not None:
+        return cls
+    load()
+    try:
+        return _skills[name]
+    except KeyError:
+        raise UnknownSkillError(name, names()) from None
+
+
+def all() -> dict[str, type[Skill]]:  # noqa: A001 - contract name
+    load()
+    return dict(sorted(_skills.items()))
+
+
+def names() -> list[str]:
+    load()
+    return sorted(_skills)
+
+
+def errors() -> dict[str, str]:
+    """Skills that could not be loaded, with the reason (shown by ``aimm skills``)."""
+    load()
+    return dict(_errors)
+
+
+def register(cls: type[Skill]) -> type[Skill]:
+    """Register a skill class at run time (tests, scripts). Usable as a class decorator."""
+    if not (inspect.isclass(cls) and issubclass(cls, Skill) and cls.name):
+        raise TypeError("register() needs a Skill subclass with a name")
+    _extra[cls.name] = cls
+    _skills[cls.name] = cls
+    return cls
+
+
+def unregister(name: str) -> None:
+    _extra.pop(name, None)
+    _skills.pop(name, None)

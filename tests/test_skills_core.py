@@ -1,0 +1,193 @@
+"""Skill base, failures, lifecycle, world model and registry, on the fake devices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from transitions import MachineError
+
+from aimm.errors import SafetyStopError
+from skills import registry
+from skills.base import Skill, SkillResult
+from skills.context import SkillContext
+from skills.failures import Action, Category, SkillFailure, from_exception
+from skills.lifecycle import Lifecycle
+from skills.testing import AnswerOperator, FakeArm, fake_cell
+from skills.world_model import WorldModel
+
+BASIC = {"move_to", "pick", "place", "gripper_open", "gripper_close", "wait", "operator_confirm"}
+DOWN = [0.0, 3.14159265, 0.0]
+
+
+def test_registry_finds_basic_skills_and_reports_unknown() -> None:
+    names = set(registry.names())
+    assert BASIC <= names
+    with pytest.raises(registry.UnknownSkillError) as e:
+        registry.get("mvoe_to")
+    assert "did you mean 'move_to'" in str(e.value) and "pick" in str(e.value)
+
+
+def test_registry_survives_without_entry_points(monkeypatch) -> None:
+    monkeypatch.setattr(registry, "_entry_points", lambda: [])
+    registry.load(force=True)
+    try:
+        assert BASIC <= set(registry.names())  # found by scanning the skills package
+    finally:
+        monkeypatch.undo()
+        registry.load(force=True)
+
+
+def test_params_schema_is_json_schema_and_rejects_unknown_keys() -> None:
+    cls = registry.get("pick")
+    schema = cls.params_schema()
+    assert schema["type"] == "object" and "pose" in schema["required"]
+    with pytest.raises(Exception):
+        cls.parse_params({"pose": [0.4, 0, 0.2, *DOWN], "colour": "red"})
+    with pytest.raises(Exception):
+        cls.parse_params({"pose": [0.4, 0, 0.2]})
+
+
+def test_lifecycle_states_and_illegal_transition() -> None:
+    lc = Lifecycle("x")
+    assert lc.state == "idle"
+    lc.teach(); lc.taught(); lc.start(); lc.pause(); lc.resume(); lc.succeed()
+    assert lc.history[-3:] == ["paused", "executing", "succeeded"]
+    with pytest.raises(MachineError):
+        lc.resume()  # only a paused skill resumes
+    lc.rearm(); lc.start(); lc.abort()
+    assert lc.state == "aborted"
+
+
+def test_failures_have_codes_messages_and_actions() -> None:
+    f = from_exception(SafetyStopError("protective stop: collision"), "pick")
+    assert f.category is Category.SAFETY and f.code == "arm.protective_stop"
+    assert f.actions == (Action.ABORT,) and f.recovery
+    assert "What to do" in f.operator_text()
+    crash = from_exception(ZeroDivisionError("x"), "pick")
+    assert crash.code == "skill.crashed" and not crash.allows("reteach")
+
+
+def test_unreachable_pose_fails_precondition_before_moving() -> None:
+    cell = fake_cell()
+    ctx = SkillContext(cell)
+    skill = registry.get("move_to")()
+    p = skill.parse_params({"pose": [1.5, 0.0, 0.3, *DOWN]})
+    with pytest.raises(SkillFailure) as e:
+        skill.run(ctx, p)
+    assert e.value.category is Category.PRECONDITION and e.value.code == "arm.unreachable"
+    assert cell.arm.motion_log == []
+    assert skill.state == "taught"  # never started executing
+
+
+def test_pick_place_world_model_and_missed_part() -> None:
+    cell = fake_cell()
+    ctx = SkillContext(cell)
+    pick, place = registry.get("pick")(), registry.get("place")()
+    pp = pick.parse_params({"pose": [0.45, 0.1, 0.15, *DOWN], "object": "bolt"})
+    lp = place.parse_params({"pose": [0.45, -0.2, 0.15, *DOWN]})
+    with pytest.raises(SkillFailure) as e:
+        place.run(ctx, lp)
+    assert e.value.code == "place.nothing_held"
+    pick.run(ctx, pp)
+    assert ctx.world_model.held_object == "bolt" and pick.state == "succeeded"
+    # approach pose is 10 cm back along the tool z (tool z points down)
+    kinds = [k for k, _ in cell.arm.motion_log]
+    assert kinds == ["joints", "linear", "linear"]
+    assert cell.arm.motion_log[0][1][2, 3] == pytest.approx(0.25)
+    with pytest.raises(SkillFailure) as e:
+        pick.run(ctx, pp)
+    assert e.value.code == "pick.already_holding"
+    place.run(ctx, lp)
+    assert ctx.world_model.held_object is None
+    cell.gripper.part_present = False
+    with pytest.raises(SkillFailure) as e:
+        pick.run(ctx, pp)
+    assert e.value.code == "pick.no_object" and e.value.category is Category.EXECUTION
+    assert pick.state == "failed" and ctx.world_model.held_object is None
+
+
+def test_frame_relative_pose_needs_calibrated_frame() -> None:
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 0.0]
+    cell = fake_cell(frames={"T_base_table": T})
+    ctx = SkillContext(cell)
+    skill = registry.get("move_to")()
+    p = skill.parse_params({"pose": [0.3, 0.0, 0.3, *DOWN], "frame": "table"})
+    skill.run(ctx, p)
+    assert cell.arm.pose()[:3, 3] == pytest.approx([0.4, 0.2, 0.3])
+    p2 = skill.parse_params({"pose": [0.3, 0.0, 0.3, *DOWN], "frame": "station"})
+    with pytest.raises(SkillFailure) as e:
+        skill.run(ctx, p2)
+    assert e.value.code == "frame.not_calibrated"
+    ctx.world_model.set_frame("station", T, source="qr_calibrate")
+    skill.run(ctx, p2)
+    ctx.world_model.set_station("other")  # platform moved: station calibrations are void
+    assert not ctx.world_model.is_calibrated("station")
+    assert ctx.world_model.is_calibrated("table")
+
+
+def test_safety_stop_is_a_precondition_failure_with_abort_only() -> None:
+    cell = fake_cell()
+    cell.arm.protective_stop = True
+    skill = registry.get("move_to")()
+    with pytest.raises(SkillFailure) as e:
+        skill.run(SkillContext(cell), skill.parse_params({"pose": [0.4, 0, 0.3, *DOWN]}))
+    assert e.value.category is Category.SAFETY and e.value.actions == (Action.ABORT,)
+
+
+def test_cancel_and_custom_skill_registration() -> None:
+    class Loop(Skill):
+        name = "test_loop"
+
+        def execute(self, ctx, params) -> SkillResult:
+            for _ in range(1000):
+                ctx.check_cancel()
+                ctx.control.request_cancel()
+            return SkillResult()
+
+    registry.register(Loop)
+    try:
+        s = registry.get("test_loop")()
+        with pytest.raises(SkillFailure) as e:
+            s.run(SkillContext(), s.parse_params({}))
+        assert e.value.category is Category.CANCELLED and s.state == "aborted"
+    finally:
+        registry.unregister("test_loop")
+
+
+def test_teach_move_to_with_guided_pose_in_frame() -> None:
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.0, 0.0]
+
+    class Guide(AnswerOperator):
+        def guide(self, arm, prompt, free_axes=None):
+            arm.start_hand_guiding()
+            arm.jog(dz=-0.1)
+            arm.stop_hand_guiding()
+            return True
+
+    cell = fake_cell(operator=Guide(), frames={"T_base_table": T})
+    ctx = SkillContext(cell)
+    ctx.options["frame"] = "table"
+    skill = registry.get("move_to")()
+    params = skill.run_teach(ctx)
+    assert skill.state == "taught" and params.frame == "table"
+    assert params.pose[:3] == pytest.approx([0.3, 0.0, 0.3])  # (0.4, 0, 0.3) in base
+
+
+def test_world_model_snapshot_roundtrip() -> None:
+    wm = WorldModel()
+    wm.held_object = "p"
+    wm.set_frame("station", np.eye(4), source="qr")
+    wm.facts["n"] = 3
+    wm2 = WorldModel()
+    wm2.restore(wm.snapshot())
+    assert wm2.held_object == "p" and wm2.is_calibrated("station") and wm2.facts == {"n": 3}
+
+
+def test_fake_arm_refuses_far_pose() -> None:
+    arm = FakeArm()
+    T = np.eye(4)
+    T[:3, 3] = [2, 0, 0]
+    assert not arm.can_reach(T)
+
