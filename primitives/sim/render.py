@@ -1,0 +1,228 @@
+"""Colour and structured-light depth rendering of the simulated cell.
+
+Why a physical error model and not "ground truth plus gaussian": the calibration and pick methods
+in the seed papers fail or succeed *because* of the sensor's systematic errors — depth that is
+quantised in disparity (steps growing with z^2), holes on dark and grazing surfaces and in the
+projector's shadow, flying pixels at depth edges, colour and depth not quite registered. A method
+validated on clean data would meet those on the shop floor for the first time. Every parameter
+of ``StructuredLightModel`` is documented with its source in docs/sensor_models.md.
+
+Pipeline (all vectorised): one ray per colour pixel through the lens-distortion model (pixel
+(u, v) of the distorted image sees the ray of ``undistort(u, v)``, so undistorting the rendered
+image recovers the pinhole view exactly) -> ``raycast.cast`` -> Lambert shading + optics blur +
+gaussian noise for colour; for depth: true z -> holes -> projector shadow -> mixed pixels ->
+disparity noise + 1/8 px quantisation -> misregistration warp -> uint16 mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from aimm.geometry.camera import CameraIntrinsics
+from primitives.sim.raycast import Hits, cast
+from primitives.sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class StructuredLightModel:
+    """Kinect-v1 / Asus Xtion-class structured-light depth (PrimeSense), defaults from
+    Khoshelham & Elberink 2012 (Sensors 12:1437) unless noted."""
+
+    baseline: float = 0.075  # m, IR projector - IR camera baseline (K&E 2012: ~7.5 cm)
+    focal: float = 580.0  # px, IR camera focal length at its native 640x480 (K&E 2012: ~580)
+    native_width: int = 640  # IR sensor lateral resolution the depth really has
+    native_height: int = 480
+    subpixel: float = 1.0 / 8.0  # px, disparity quantisation (K&E 2012: 1/8 px, 11-bit)
+    k_sigma: float = 1.5e-3  # 1/m: random error sigma_z = k z^2 (~1.5 mm at 1 m, ~4 cm at 5 m)
+    z_min: float = 0.5  # m, nearest reading (K&E 2012: operating range 0.5-5 m)
+    z_max: float = 5.0  # m
+    min_reflectivity: float = 0.15  # below: the dot pattern is not seen -> hole (dark surfaces)
+    grazing_deg: float = 75.0  # incidence angle where holes are 50 % likely (ramp +-5 deg)
+    projector_shadow: bool = True  # pixels the projector cannot light (left of near objects)
+    edge_jump: float = 0.02  # m, + 2 % of z: depth step that counts as an edge for mixing
+    mixed_fraction: float = 0.6  # probability that an edge pixel returns a mixed depth
+    misregistration_px: tuple[float, float] = (0.8, 0.6)  # depth-to-colour offset, native px
+    depth_scale: float = 0.001  # m per uint16 unit (millimetres)
+
+
+@dataclass(frozen=True)
+class ColorModel:
+    """Colour image formation: ambient + Lambert light, optics blur, sensor noise."""
+
+    noise_sigma: float = 2.0  # grey levels, gaussian read/shot noise (typical 8-bit CMOS)
+    blur_sigma: float = 0.5  # px, lens/demosaic point-spread function
+    ambient: float = 0.45
+    diffuse: float = 0.55
+    light_dir_world: tuple[float, float, float] = (0.3, 0.2, 1.0)  # toward the light (ceiling)
+    background: tuple[int, int, int] = (45, 45, 45)  # BGR where no object is hit
+
+
+@dataclass
+class RenderResult:
+    color: np.ndarray  # (H,W,3) uint8 BGR
+    depth: np.ndarray | None  # (H,W) uint16 mm, 0 = no reading (None for colour-only renders)
+    true_depth: np.ndarray  # (H,W) float m, z of the surface seen by each colour pixel (inf = none)
+    labels: np.ndarray  # (H,W) int32 scene object index per colour pixel, -1 = background
+    hits: Hits = field(repr=False, default=None)
+
+
+# ---------------------------------------------------------------------------- camera rays
+
+_RAYS: dict[tuple, np.ndarray] = {}
+
+
+def camera_rays(intr: CameraIntrinsics) -> np.ndarray:
+    """(H*W, 3) unit rays in the optical frame, one per pixel of the *distorted* image (cached)."""
+    key = (intr.width, intr.height, intr.K.tobytes(), intr.D.tobytes())
+    r = _RAYS.get(key)
+    if r is None:
+        v, u = np.mgrid[0:intr.height, 0:intr.width]
+        px = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
+        if np.any(intr.D):
+            r = intr.rays(px)
+        else:
+            xy = (px - [intr.cx, intr.cy]) / [intr.fx, intr.fy]
+            r = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+            r /= np.linalg.norm(r, axis=1, keepdims=True)
+        if len(_RAYS) > 16:
+            _RAYS.clear()
+        _RAYS[key] = r
+    return r
+
+
+def _cast_camera(scene: Scene, T_world_cam: np.ndarray, intr: CameraIntrinsics,
+                 ignore: frozenset[str] = frozenset()) -> tuple[Hits, np.ndarray]:
+    rays = camera_rays(intr)
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    dirs = rays @ R.T
+    hits = cast(scene, t, dirs, pixel_angle=1.0 / intr.fx, ignore=ignore)
+    return hits, rays
+
+
+def _shade(hits: Hits, intr: CameraIntrinsics, cm: ColorModel, rng: np.random.Generator) -> np.ndarray:
+    l = np.asarray(cm.light_dir_world, dtype=float)
+    l = l / np.linalg.norm(l)
+    lam = np.clip(hits.normal @ l, 0.0, 1.0)
+    gain = (cm.ambient + cm.diffuse * lam).astype(np.float32)
+    img = hits.color * gain[:, None]
+    img[~hits.hit] = np.asarray(cm.background, dtype=np.float32)
+    img = img.reshape(intr.height, intr.width, 3)
+    if cm.blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), cm.blur_sigma)
+    if cm.noise_sigma > 0:
+        img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cm.noise_sigma)
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def render_color(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
+                 rng: np.random.Generator, model: ColorModel | None = None,
+                 ignore: frozenset[str] = frozenset()) -> np.ndarray:
+    """Colour image (H,W,3) uint8 BGR seen from ``T_world_cam`` (optical frame) through the lens."""
+    hits, _ = _cast_camera(scene, T_world_cam, intrinsics, ignore)
+    return _shade(hits, intrinsics, model or ColorModel(), rng)
+
+
+# ---------------------------------------------------------------------------------- depth
+
+
+def _native_grid(intr: CameraIntrinsics, m: StructuredLightModel) -> int:
+    """Integer subsampling factor from the colour grid to the depth sensor's native grid."""
+    return max(1, int(round(intr.width / m.native_width)))
+
+
+def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx: float,
+                           m: StructuredLightModel, rng: np.random.Generator) -> np.ndarray:
+    """Apply the structured-light error model to a true depth grid (H,W) in m (inf = no surface).
+
+    ``fx`` is the focal length of this grid in px. Returns measured z in m (0 = no reading),
+    before misregistration.
+    """
+    h, w = z.shape
+    surf = np.isfinite(z)
+    valid = surf & (z >= m.z_min) & (z <= m.z_max) & (refl >= m.min_reflectivity)
+    # grazing incidence: the projected dots smear and the correlation fails; 50 % at grazing_deg
+    ang = np.degrees(np.arccos(np.clip(cosi, 0.0, 1.0)))
+    p_hole = np.clip((ang - (m.grazing_deg - 5.0)) / 10.0, 0.0, 1.0)
+    valid &= rng.random(z.shape) >= p_hole
+    if m.projector_shadow:
+        # projector at +x of the camera: projector column u_p = u - fx b / z. A pixel is shadowed
+        # when some pixel to its right (nearer surface) lands at or left of it in the projector.
+        u = np.arange(w, dtype=float)[None, :]
+        with np.errstate(divide="ignore"):
+            up = np.where(surf, u - fx * m.baseline / np.where(surf, z, 1.0), np.inf)
+        rmin = np.minimum.accumulate(up[:, ::-1], axis=1)[:, ::-1]
+        nxt = np.concatenate([rmin[:, 1:], np.full((h, 1), np.inf)], axis=1)
+        valid &= ~(up > nxt)
+    zz = np.where(valid, z, np.nan)
+    # mixed (flying) pixels: the correlation window straddles an edge and returns a depth between
+    if m.mixed_fraction > 0:
+        pad = np.pad(zz, 1, constant_values=np.nan)
+        neigh = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+        diff = neigh - zz[None]
+        adiff = np.nan_to_num(np.abs(diff), nan=-1.0)
+        k = np.argmax(adiff, axis=0)
+        dmax = np.take_along_axis(diff, k[None], axis=0)[0]
+        edge = np.abs(np.nan_to_num(dmax)) > (m.edge_jump + 0.02 * np.nan_to_num(zz))
+        mix = edge & (rng.random(z.shape) < m.mixed_fraction)
+        alpha = rng.random(z.shape)
+        zz = np.where(mix, zz + alpha * np.nan_to_num(dmax), zz)
+    # disparity noise and quantisation, in the IR camera's native pixels
+    fb = m.focal * m.baseline
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = fb / zz
+        d = d + rng.standard_normal(z.shape) * (m.k_sigma * fb)
+        dq = np.round(d / m.subpixel) * m.subpixel
+        zq = np.where(dq > 0, fb / dq, np.nan)
+    zq = np.where(np.isfinite(zq) & (zq >= m.z_min) & (zq <= m.z_max), zq, 0.0)
+    return zq
+
+
+def misregistration_homography(K: np.ndarray, m: StructuredLightModel, scale: float) -> np.ndarray:
+    """Pixel map of the fixed depth-to-colour registration error: a small rotation of the IR
+    camera that shifts the image by ``misregistration_px`` native pixels (a fixed extrinsic
+    offset between the IR and colour cameras, left by an imperfect factory registration)."""
+    dx, dy = (np.asarray(m.misregistration_px, dtype=float) * scale)
+    H = np.eye(3)
+    H[0, 2], H[1, 2] = dx, dy
+    return H
+
+
+def render(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
+           model: StructuredLightModel | None, rng: np.random.Generator,
+           color_model: ColorModel | None = None, ignore: frozenset[str] = frozenset()) -> RenderResult:
+    """Full render with ground truth. ``model=None`` renders colour only."""
+    hits, rays = _cast_camera(scene, T_world_cam, intrinsics, ignore)
+    color = _shade(hits, intrinsics, color_model or ColorModel(), rng)
+    H, W = intrinsics.height, intrinsics.width
+    true_z = (hits.t * rays[:, 2]).reshape(H, W)
+    labels = hits.obj_index.reshape(H, W)
+    depth = None
+    if model is not None:
+        s = _native_grid(intrinsics, model)
+        o = s // 2
+        zg = true_z[o::s, o::s]
+        rg = hits.reflectivity.reshape(H, W)[o::s, o::s]
+        cg = hits.cos_incidence.reshape(H, W)[o::s, o::s]
+        zm = structured_light_depth(zg, rg, cg, intrinsics.fx / s, model, rng)
+        mm = np.clip(np.round(zm / model.depth_scale), 0, 65535).astype(np.uint16)
+        Hm = misregistration_homography(intrinsics.K, model, 1.0)
+        mm = cv2.warpAffine(mm, Hm[:2], (mm.shape[1], mm.shape[0]), flags=cv2.INTER_NEAREST,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if s > 1:
+            mm = np.repeat(np.repeat(mm, s, axis=0), s, axis=1)
+            mm = np.pad(mm, ((0, max(0, H - mm.shape[0])), (0, max(0, W - mm.shape[1]))))[:H, :W]
+        depth = np.ascontiguousarray(mm)
+    return RenderResult(color, depth, true_z, labels, hits)
+
+
+def render_rgbd(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
+                model: StructuredLightModel | None = None,
+                rng: np.random.Generator | None = None,
+                color_model: ColorModel | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(colour (H,W,3) uint8 BGR, depth (H,W) uint16 mm registered to colour, 0 = no reading)."""
+    rng = rng if rng is not None else np.random.default_rng()
+    r = render(scene, T_world_cam, intrinsics, model or StructuredLightModel(), rng, color_model)
+    return r.color, r.depth
