@@ -1,0 +1,140 @@
+"""QR decoding: real photos (read rate), corner order from the code, sub-pixel corners, fallback."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from aimm.cli import main
+from aimm.geometry.camera import CameraIntrinsics
+from aimm.geometry.transforms import make_T, rot_x, rot_z
+from aimm.vision import qr as qrmod
+from aimm.vision.qr import decode_qr
+from aimm.vision.synth import qr_image, render_qr_view
+
+PHOTOS = Path(__file__).parent / "data" / "qr-photos"
+
+
+def _photos():
+    for png in sorted(PHOTOS.glob("*.png")):
+        yield png, png.with_suffix(".txt").read_bytes().decode("utf-8")
+
+
+def test_real_photos_read_rate():
+    photos = list(_photos())
+    assert len(photos) == 42
+    read = 0
+    wrong = []
+    for png, truth in photos:
+        dets = decode_qr(cv2.imread(str(png)))  # blind: no expected text
+        if dets and dets[0].text == truth:
+            read += 1
+        elif dets:
+            wrong.append(png.name)
+    assert not wrong, f"misread: {wrong}"
+    assert read >= 41, f"read {read}/42 real photos"
+
+
+def test_real_photos_opencv_fallback_only():
+    read = sum(bool([d for d in decode_qr(cv2.imread(str(p)), expected_text=t,
+                                          backends=("opencv", "opencv-aruco")) if d.text == t])
+               for p, t in _photos())
+    assert read >= 38, f"OpenCV fallback read {read}/42"
+
+
+def test_real_photos_zbar_and_opencv_agree_on_corner_order():
+    agree = 0
+    for png, truth in _photos():
+        img = cv2.imread(str(png))
+        z = [d for d in decode_qr(img, backends=("zbar",), refine=False) if d.text == truth]
+        o = [d for d in decode_qr(img, backends=("opencv",), refine=False, try_harder=False)
+             if d.text == truth]
+        if z and o:
+            side = z[0].side_px
+            err = np.linalg.norm(z[0].corners - o[0].corners, axis=1).max()
+            assert err < 0.15 * side, f"{png.name}: corner order/position differ by {err:.1f} px"
+            agree += 1
+    assert agree >= 25
+
+
+@pytest.mark.parametrize("backend", ["zbar", "opencv", "opencv-aruco"])
+def test_corner_order_follows_the_code_not_the_image(backend):
+    img, n = qr_image("ORDER-TEST", module_px=10, quiet_modules=6)
+    off = 6 * 10
+    tl, br = off - 0.5, off + n * 10 - 0.5  # pixel-centre convention edges
+    code = np.array([[tl, tl], [br, tl], [br, br], [tl, br]])  # TL TR BR BL unrotated
+    h = img.shape[0]
+    for k in range(4):
+        rot = np.ascontiguousarray(np.rot90(img, k))
+        # np.rot90 counter-clockwise: (x, y) -> (y, W-1-x)
+        exp = code.copy()
+        for _ in range(k):
+            exp = np.c_[exp[:, 1], h - 1 - exp[:, 0]]
+        dets = decode_qr(rot, backends=(backend,))
+        assert dets and dets[0].text == "ORDER-TEST"
+        err = np.linalg.norm(dets[0].corners - exp, axis=1).max()
+        assert err < 1.0, f"rotation {k * 90} deg: corners {dets[0].corners.round(1)} vs {exp}"
+
+
+def test_subpixel_corners_on_perspective_views():
+    intr = CameraIntrinsics.from_fov(1280, 960, np.deg2rad(62))
+    rng = np.random.default_rng(7)
+    s = 0.12
+    errs, raw = [], []
+    for _ in range(6):
+        T = make_T(rot_x(np.pi) @ rot_z(rng.uniform(-np.pi, np.pi)) @ rot_x(rng.uniform(-0.5, 0.5)),
+                   [rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1), rng.uniform(1.0, 1.6)])
+        color, _ = render_qr_view("SUBPIX", s, T, intr, rng=rng)
+        h = s / 2
+        obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
+        truth = intr.project(obj @ T[:3, :3].T + T[:3, 3])
+        d = decode_qr(color, expected_text="SUBPIX")[0]
+        assert d.refined and d.modules == 21
+        errs.append(np.linalg.norm(d.corners - truth, axis=1).max())
+        raw.append(np.linalg.norm(d.raw_corners - truth, axis=1).max())
+    assert np.median(errs) < 0.25, errs
+    assert np.median(errs) < 0.5 * np.median(raw)
+
+
+def test_no_zbar_falls_back_to_opencv_with_one_warning(monkeypatch):
+    monkeypatch.setattr(qrmod, "_ZBAR", None)
+    monkeypatch.setattr(qrmod, "_ZBAR_WARNED", False)
+
+    import builtins
+    real_import = builtins.__import__
+
+    def no_pyzbar(name, *a, **k):
+        if name.startswith("pyzbar"):
+            raise ImportError("Unable to find zbar shared library")
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_pyzbar)
+    img, _ = qr_image("FALLBACK", module_px=8)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        d1 = decode_qr(img)
+        d2 = decode_qr(img)
+    assert [x.text for x in d1] == ["FALLBACK"] and d2[0].backend.startswith("opencv")
+    assert len([x for x in w if "zbar unavailable" in str(x.message)]) == 1
+    monkeypatch.setattr(qrmod, "_ZBAR", None)
+
+
+def test_cli_decode_json(capsys, tmp_path):
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((100, 100, 3), 255, np.uint8))
+    rc = main(["qr", "decode", str(PHOTOS / "05.png"), str(blank), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 1  # one image had no code
+    assert out[0]["text"] == (PHOTOS / "05.txt").read_bytes().decode()
+    assert len(out[0]["corners"]) == 4
+    assert out[1] == {"image": str(blank), "text": None, "corners": None}
+
+
+def test_cli_decode_missing_file(capsys):
+    rc = main(["qr", "decode", "/nonexistent.png"])
+    assert rc == 1 and "no such file" in capsys.readouterr().err

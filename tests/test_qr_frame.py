@@ -1,0 +1,171 @@
+"""QR frame from RGB-D frames: both methods, the CLI contract, and the failures it must report.
+
+Frames come from aimm.vision.synth (homography warp of an OpenCV-encoded code, analytic plane
+depth with sigma = k z^2 noise, mm quantisation) — not from the simulator's render path.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from aimm.calibration.qr_frame import QRCalibrationError, estimate_qr_frame, point_error_at
+from aimm.camera_info import save_camera_info
+from aimm.cli import main
+from aimm.geometry.camera import CameraIntrinsics
+from aimm.geometry.transforms import make_T, pose_error, rot_x, rot_y, rot_z
+from aimm.vision.synth import render_qr_view
+
+INTR = CameraIntrinsics.from_fov(1280, 960, np.deg2rad(62), name="xtion_rgb")
+SIZE = 0.15
+TEXT = "STATION-7"
+POINTS_05 = [[0.5, 0, 0], [0, 0.5, 0], [0, 0, 0.5], [0.354, 0.354, 0]]
+
+
+def _pose(z, yaw, tilt_x, tilt_y, x=0.05, y=-0.03):
+    return make_T(rot_x(np.pi) @ rot_z(yaw) @ rot_x(tilt_x) @ rot_y(tilt_y), [x, y, z])
+
+
+def _frames(T, n=3, seed=0, text=TEXT):
+    rng = np.random.default_rng(seed)
+    fr = [render_qr_view(text, SIZE, T, INTR, rng=rng) for _ in range(n)]
+    return [f[0] for f in fr], [f[1] for f in fr]
+
+
+@pytest.fixture(scope="module")
+def views():
+    poses = [_pose(1.1, 0.4, 0.35, -0.2), _pose(1.45, 2.6, -0.3, 0.25), _pose(1.75, -1.9, 0.2, 0.4)]
+    return [(T, *_frames(T, seed=i)) for i, T in enumerate(poses)]
+
+
+def test_robust_accuracy_and_better_than_seed(views):
+    worst_r, worst_s = 0.0, 0.0
+    for T, colors, depths in views:
+        r = estimate_qr_frame(colors, depths, INTR, SIZE, text=TEXT, method="robust")
+        s = estimate_qr_frame(colors, depths, INTR, SIZE, text=TEXT, method="seed")
+        dt, dr = pose_error(r.T_camera_qr, T)
+        assert dt < 0.001 and np.degrees(dr) < 0.2, (dt, np.degrees(dr))
+        pr = max(point_error_at(r.T_camera_qr, T, p) for p in POINTS_05)
+        ps = max(point_error_at(s.T_camera_qr, T, p) for p in POINTS_05)
+        assert pr < 0.0015
+        worst_r, worst_s = max(worst_r, pr), max(worst_s, ps)
+        assert r.text == s.text == TEXT and r.frames_used == 3
+        assert np.allclose(r.T_camera_qr[:3, :3].T @ r.T_camera_qr[:3, :3], np.eye(3), atol=1e-9)
+        assert r.residuals["ippe_normal_angle_deg"] < 2.0
+        assert abs(r.residuals["size_error"]) < 0.01
+    assert worst_s > 3 * worst_r
+
+
+def test_frame_convention(views):
+    """x toward the top-right finder, y toward the top edge, z toward the camera."""
+    T, colors, depths = views[0]
+    r = estimate_qr_frame(colors, depths, INTR, SIZE, text=TEXT)
+    Tq = r.T_camera_qr
+    h = SIZE / 2
+    tl, tr, bl = (Tq @ [-h, h, 0, 1])[:3], (Tq @ [h, h, 0, 1])[:3], (Tq @ [-h, -h, 0, 1])[:3]
+    px = INTR.project(np.array([tl, tr, bl]))
+    assert np.linalg.norm(px - r.corners_px[[0, 1, 3]], axis=1).max() < 0.5
+    assert Tq[:3, 2] @ Tq[:3, 3] < 0  # z points back at the camera
+
+
+def test_no_depth_at_the_corners_fails_seed_not_robust(views):
+    T, colors, depths = views[1]
+    holed = []
+    s = estimate_qr_frame(colors, depths, INTR, SIZE, text=TEXT, method="seed")
+    for d in depths:
+        d = d.copy()
+        for u, v in s.corners_px:
+            cv2.circle(d, (int(round(u)), int(round(v))), 6, 0, -1)
+        holed.append(d)
+    with pytest.raises(QRCalibrationError) as e:
+        estimate_qr_frame(colors, holed, INTR, SIZE, text=TEXT, method="seed")
+    assert e.value.code == "qr.no_depth" and "corner" in str(e.value)
+    r = estimate_qr_frame(colors, holed, INTR, SIZE, text=TEXT, method="robust")
+    assert pose_error(r.T_camera_qr, T)[0] < 0.001
+
+
+def test_no_depth_on_the_code(views):
+    T, colors, depths = views[0]
+    with pytest.raises(QRCalibrationError) as e:
+        estimate_qr_frame(colors, [np.zeros_like(d) for d in depths], INTR, SIZE, text=TEXT)
+    assert e.value.code == "qr.no_depth"
+
+
+def test_wrong_text(views):
+    _, colors, depths = views[0]
+    for method in ("robust", "seed"):
+        with pytest.raises(QRCalibrationError) as e:
+            estimate_qr_frame(colors, depths, INTR, SIZE, text="STATION-8", method=method)
+        assert e.value.code == "qr.wrong_text" and "STATION-7" in str(e.value)
+
+
+def test_code_partly_out_of_view():
+    T = _pose(1.2, 0.3, 0.1, 0.1, x=0.71, y=0.0)  # the code straddles the right image edge
+    colors, depths = _frames(T, n=1)
+    with pytest.raises(QRCalibrationError) as e:
+        estimate_qr_frame(colors, depths, INTR, SIZE, text=TEXT)
+    assert e.value.code in ("qr.not_found", "qr.out_of_view")
+
+
+def test_wrong_code_size_and_non_planar_depth_are_rejected(views):
+    _, colors, depths = views[0]
+    with pytest.raises(QRCalibrationError) as e:
+        estimate_qr_frame(colors, depths, INTR, 0.12, text=TEXT)
+    assert e.value.code == "qr.fit_rejected" and "code side" in str(e.value)
+    # half of the code region 6 cm behind the rest (e.g. the depth of another object)
+    r = estimate_qr_frame(colors, depths, INTR, SIZE, text=TEXT)
+    u0 = int(r.corners_px[:, 0].mean())
+    bad = []
+    for d in depths:
+        d = d.astype(np.int32).copy()
+        d[:, u0:] = np.where(d[:, u0:] > 0, d[:, u0:] + 60, 0)
+        bad.append(d.astype(np.uint16))
+    with pytest.raises(QRCalibrationError) as e:
+        estimate_qr_frame(colors, bad, INTR, SIZE, text=TEXT)
+    assert e.value.code == "qr.fit_rejected"
+
+
+def _write(tmp_path, colors, depths):
+    cp, dp = [], []
+    for i, (c, d) in enumerate(zip(colors, depths)):
+        cp.append(str(tmp_path / f"c{i}.png"))
+        dp.append(str(tmp_path / f"d{i}.png"))
+        cv2.imwrite(cp[-1], c)
+        cv2.imwrite(dp[-1], d)
+    ci = tmp_path / "camera_info.yaml"
+    save_camera_info(ci, INTR)
+    return cp, dp, str(ci)
+
+
+def test_cli_contract(tmp_path, views, capsys):
+    T, colors, depths = views[2]
+    cp, dp, ci = _write(tmp_path, colors, depths)
+    for method in ("robust", "seed"):
+        rc = main(["calibrate", "qr", "--color", *cp, "--depth", *dp, "--intrinsics", ci,
+                   "--code-size", str(SIZE), "--text", TEXT, "--method", method, "--json"])
+        out = json.loads(capsys.readouterr().out)
+        assert rc == 0
+        Tq = np.array(out["T_camera_qr"])
+        assert Tq.shape == (4, 4) and out["text"] == TEXT and out["method"] == method
+        assert out["frames_used"] == 3
+        assert pose_error(Tq, T)[0] < (0.001 if method == "robust" else 0.01)
+
+
+def test_cli_failures_exit_nonzero_with_one_line(tmp_path, views):
+    _, colors, depths = views[0]
+    cp, dp, ci = _write(tmp_path, colors[:1], depths[:1])
+    base = [sys.executable, "-m", "aimm", "calibrate", "qr", "--color", *cp, "--intrinsics", ci,
+            "--code-size", str(SIZE)]
+    p = subprocess.run(base + ["--depth", *dp, "--text", "OTHER", "--json"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 1 and p.stdout == ""
+    assert len(p.stderr.strip().splitlines()) == 1 and "OTHER" in p.stderr
+    bad = tmp_path / "d8.png"
+    cv2.imwrite(str(bad), np.zeros((960, 1280), np.uint8))
+    p = subprocess.run(base + ["--depth", str(bad)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "uint16" in p.stderr
