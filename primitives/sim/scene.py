@@ -36,6 +36,8 @@ class SceneObject:
     movable: bool = False  # can be grasped
     held_by: str | None = None  # "gripper" while carried
     tags: tuple[str, ...] = ()
+    # free-form extras from the cell file (e.g. texture spec, QR text, button travel); additive
+    meta: dict = field(default_factory=dict)
 
     @property
     def kind(self) -> str:

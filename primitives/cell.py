@@ -1,0 +1,250 @@
+"""Build a robot cell (devices + optional simulated world) from a cell YAML file.
+
+Why a registry and a context: the cell file names a ``(kind, backend)`` per device and
+``primitives.backends`` maps it to a factory, so swapping the simulated arm for a real UR is a
+one-line change in the file and no skill code changes. Each factory gets ``(config, ctx)``:
+its own mapping (with FILE:LINE locations for errors) and a ``BuildContext`` carrying the cell
+path, the seed, the SimWorld (sim backends), the operator input, and — for sensors — the
+device's mount (true pose for the sim, believed pose for the software).
+
+The file is validated completely (``aimm.cell.parse_cell``) before any device is built; a
+device that fails to build closes everything built so far.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from aimm.cell import CellSpec, DeviceSpec, parse_cell
+from aimm.errors import AimmError, DeviceError, InputFileError
+from aimm.geometry.transforms import invert
+from primitives import backends
+from primitives.interfaces import (Arm, Camera, Device, Gripper, LaserScanner3D, MobilePlatform,
+                                   Mount, OperatorInput, ProfileSensor, RGBDCamera, SensorMount)
+
+_PKG_DEFAULT = Path(__file__).resolve().parent / "sim" / "cells" / "default.yaml"
+_REPO_DEFAULT = Path(__file__).resolve().parent.parent / "cells" / "sim.yaml"
+
+
+def default_cell_path() -> Path:
+    """The demo sim cell: ``cells/sim.yaml`` in a source checkout, else the packaged copy."""
+    if _REPO_DEFAULT.is_file():
+        return _REPO_DEFAULT
+    return _PKG_DEFAULT
+
+
+@dataclass
+class BuildContext:
+    """What a backend factory may use besides its own config mapping."""
+
+    cell_path: Path
+    seed: int | None = None
+    world: Any = None  # primitives.sim.world.SimWorld for sim cells, else None
+    operator: OperatorInput | None = None
+    device: DeviceSpec | None = None  # the device being built
+    devices: dict[str, Device] = field(default_factory=dict)  # built so far (e.g. arm for tool mounts)
+
+    def rng_for(self, name: str) -> np.random.Generator:
+        """A generator per device, stable across runs with the same seed and independent of the
+        order devices are built in."""
+        return np.random.default_rng([0 if self.seed is None else self.seed,
+                                      zlib.crc32(name.encode())])
+
+    @property
+    def mount(self) -> Mount | None:
+        return Mount(self.device.mount) if self.device and self.device.mount else None
+
+    @property
+    def T_mount_sensor_true(self) -> np.ndarray | None:
+        return None if self.device is None else self.device.T_mount_sensor_true
+
+    @property
+    def T_mount_sensor(self) -> np.ndarray | None:
+        """The believed (calibrated) mount pose."""
+        return None if self.device is None else self.device.T_mount_sensor
+
+    def true_pose_fn(self) -> Callable[[], np.ndarray]:
+        """TRUE ``T_world_sensor`` now, for the sensor being built (sim only)."""
+        if self.world is None or self.device is None or self.device.mount is None:
+            raise DeviceError("true sensor poses exist only for sim sensors in a world")
+        return self.world.sensor_pose_fn(Mount(self.device.mount), self.device.T_mount_sensor_true)
+
+
+_CAMERA_KINDS = ("rgbd", "camera", "zoom_camera")
+
+
+class Cell:
+    """A built cell: devices by role, the believed sensor mounts, services, named frames."""
+
+    def __init__(self, spec: CellSpec, devices: dict[str, Device], world: Any,
+                 operator: OperatorInput | None) -> None:
+        self.spec = spec
+        self.name = spec.name
+        self.path = spec.path
+        self.devices = devices
+        self.world = world
+        self.operator = operator
+        self.services: dict = {k: _plain(v) for k, v in spec.services.items()}
+        self.frames: dict[str, np.ndarray] = {n: f.T.copy() for n, f in spec.frames.items()}
+        self.frame_refs: dict[str, str] = {n: f.frame for n, f in spec.frames.items()}
+        self.mounts: dict[str, SensorMount] = {
+            n: SensorMount(Mount(d.mount), d.T_mount_sensor.copy())
+            for n, d in spec.devices.items() if d.mount is not None}
+        self.kinds: dict[str, str] = {n: d.kind for n, d in spec.devices.items()}
+
+        def first(kind: str) -> Any:
+            return next((devices[n] for n, k in self.kinds.items() if k == kind), None)
+
+        self.arm: Arm | None = first("arm")
+        self.gripper: Gripper | None = first("gripper")
+        self.platform: MobilePlatform | None = first("platform")
+        self.cameras: dict[str, Camera | RGBDCamera] = {
+            n: devices[n] for n, k in self.kinds.items() if k in _CAMERA_KINDS}
+        self.lasers: dict[str, LaserScanner3D] = {
+            n: devices[n] for n, k in self.kinds.items() if k == "laser3d"}
+        self.profilers: dict[str, ProfileSensor] = {
+            n: devices[n] for n, k in self.kinds.items() if k == "profiler"}
+        self._closed = False
+
+    def device(self, name: str) -> Device:
+        try:
+            return self.devices[name]
+        except KeyError:
+            raise DeviceError(f"cell '{self.name}' has no device '{name}' (devices: "
+                              f"{', '.join(self.devices)})") from None
+
+    def by_kind(self, kind: str) -> dict[str, Device]:
+        return {n: self.devices[n] for n, k in self.kinds.items() if k == kind}
+
+    def T_base_sensor(self, name: str) -> np.ndarray:
+        """Believed pose of a sensor in the robot base, now (tool mounts follow the arm)."""
+        try:
+            m = self.mounts[name]
+        except KeyError:
+            raise DeviceError(f"'{name}' is not a mounted sensor (sensors: "
+                              f"{', '.join(self.mounts)})") from None
+        if m.mount is Mount.BASE:
+            return m.T_mount_sensor.copy()
+        if m.mount is Mount.TOOL:
+            if self.arm is None:
+                raise DeviceError(f"'{name}' is tool-mounted but the cell has no arm")
+            return self.arm.flange_pose() @ m.T_mount_sensor
+        return invert(self.T_world_base_believed()) @ m.T_mount_sensor
+
+    def T_world_base_believed(self) -> np.ndarray:
+        """Nominal ``T_world_base`` of the docked station (what the software assumes uncalibrated)."""
+        if self.world is not None and self.world.station in self.world.stations:
+            return self.world.nominal_T_world_base()
+        raise DeviceError("no nominal T_world_base: the platform is not docked at a known station")
+
+    def set_mount(self, name: str, T_mount_sensor: np.ndarray) -> None:
+        """Update the believed mount (after a calibration)."""
+        self.mounts[name] = SensorMount(self.mounts[name].mount, np.array(T_mount_sensor, float))
+
+    def frame(self, name: str) -> np.ndarray:
+        """A named nominal frame from the file, in the base (world/relative frames converted)."""
+        if name not in self.frames:
+            raise DeviceError(f"no frame '{name}' in cell '{self.name}' (frames: "
+                              f"{', '.join(self.frames) or 'none'})")
+        T = self.frames[name]
+        ref = self.frame_refs[name]
+        if ref == "world":
+            return invert(self.T_world_base_believed()) @ T
+        if ref == "base":
+            return T.copy()
+        return self.frame(ref) @ T  # relative to another named frame
+
+    def describe(self) -> dict:
+        return {"name": self.name, "path": str(self.path),
+                "devices": {n: {"kind": self.kinds[n], **_safe_describe(d)}
+                            for n, d in self.devices.items()}}
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for d in reversed(list(self.devices.values())):
+            try:
+                d.close()
+            except Exception:  # noqa: BLE001 - closing must reach every device
+                pass
+
+    def __enter__(self) -> "Cell":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Cell({self.name!r}, devices={list(self.devices)})"
+
+
+def _safe_describe(d: Device) -> dict:
+    try:
+        return d.describe()
+    except Exception as e:  # noqa: BLE001
+        return {"error": str(e)}
+
+
+def _plain(v: Any) -> Any:
+    from aimm.yamlio import to_plain
+
+    return to_plain(v)
+
+
+# build order: the world first, then the arm (tool-mounted sensors follow it), then the rest
+_ORDER = {"platform": 0, "arm": 1, "gripper": 2}
+
+
+def load_cell(path: str | Path | None = None, *, seed: int | None = None,
+              operator: OperatorInput | None = None) -> Cell:
+    """Validate and build a cell. ``path=None`` loads the default simulated cell.
+
+    ``seed`` overrides the file's ``seed:`` (sim noise, docking errors). Every problem in the file
+    is reported at once (InputFileError, FILE:LINE:COL) before any device is built.
+    """
+    path = Path(path) if path is not None else default_cell_path()
+    spec = parse_cell(path)
+    seed = spec.seed if seed is None else seed
+    world = None
+    if spec.world is not None:
+        from primitives.sim.world import SimWorld
+
+        world = SimWorld.from_config(spec.world, path, seed)
+    elif any(d.backend == "sim" for d in spec.devices.values()):
+        bad = next(d for d in spec.devices.values() if d.backend == "sim")
+        raise InputFileError.at(path, f"devices.{bad.name}: sim backends need a world: section",
+                                *bad.config.loc)
+    ctx = BuildContext(path, seed, world, operator)
+    devices: dict[str, Device] = {}
+    order = sorted(spec.devices.values(), key=lambda d: _ORDER.get(d.kind, 9))
+    try:
+        for d in order:
+            factory = backends.resolve(d.kind, d.backend)
+            dev = factory(d.config, replace(ctx, device=d, devices=devices))
+            if getattr(dev, "name", None) in (None, "device"):
+                try:
+                    dev.name = d.name
+                except AttributeError:
+                    pass
+            devices[d.name] = dev
+    except BaseException as e:
+        for dev in reversed(list(devices.values())):
+            try:
+                dev.close()
+            except Exception:  # noqa: BLE001
+                pass
+        if isinstance(e, (AimmError, KeyboardInterrupt)):
+            raise
+        if isinstance(e, (ImportError, KeyError)):
+            raise DeviceError(f"{path}: cannot build device '{d.name}' ({d.kind}/{d.backend}): "
+                              f"{e}") from e
+        raise
+    # keep the file's order for display
+    devices = {n: devices[n] for n in spec.devices}
+    return Cell(spec, devices, world, operator)

@@ -1,0 +1,426 @@
+"""Simulated UR arm: real UR5e kinematics, joint limits, repeatability noise, hand-guiding, faults.
+
+Why it behaves like the real one where it matters: skills are developed on this sim and then run
+on a UR. So every Cartesian move is checked along its whole straight line *before* it starts
+(IK at every step, no branch flips: a real moveL through a singularity faults), an unreachable
+target raises ``UnreachableError`` with the reason and the arm does not move, the reached pose
+carries repeatability noise, and hand-guiding honours the free axes (seed 002 rotates the tool
+about a fixed TCP, translations only, etc.). Motions advance the world's sim clock instead of
+sleeping (``realtime: true`` sleeps, for demos next to a viewer).
+
+The reported pose (``pose()``) is what the encoders give: the true joints through the nominal
+kinematics with the TCP the software set. The physical tool may differ from that TCP
+(``true_tcp`` in the cell file) — exactly the error TCP calibration must find.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from aimm.errors import DeviceError, SafetyStopError, UnreachableError
+from aimm.geometry import ur_kinematics as urk
+from aimm.geometry.transforms import (invert, make_T, matrix_to_rotvec, rotation_angle,
+                                      rotvec_to_matrix)
+from primitives.interfaces import Arm, ArmStatus, FreeAxes
+from primitives.sim.world import SimWorld
+
+# UR getSafetyStatusBits() bit numbers
+_BIT_NORMAL, _BIT_PROTECTIVE, _BIT_ROBOT_ESTOP, _BIT_ESTOP, _BIT_STOPPED = 0, 2, 6, 7, 10
+
+#: a tucked pose with the tool pointing down in front of the base (+x of base)
+Q_HOME = np.array([np.pi, -2.2, 2.2, -np.pi / 2, -np.pi / 2, 0.0])
+
+
+@dataclass
+class Motion:
+    """One entry of ``SimArm.motion_log``."""
+
+    kind: str  # "joints", "linear", "guide", "jog"
+    target: np.ndarray  # q (joints) or T_base_tcp (others)
+    q_start: np.ndarray
+    q_end: np.ndarray
+    t_start: float
+    duration: float
+    speed: float = 0.0
+    acceleration: float = 0.0
+    tcp: np.ndarray = field(default_factory=lambda: np.eye(4))
+    stopped: str | None = None  # "stop", "protective_stop", "emergency_stop" if cut short
+
+
+def _trapezoid_time(d: float, v: float, a: float) -> float:
+    if d <= 0:
+        return 0.0
+    if v <= 0 or a <= 0:
+        raise DeviceError("speed and acceleration must be > 0")
+    if d >= v * v / a:
+        return d / v + v / a
+    return 2.0 * float(np.sqrt(d / a))
+
+
+class SimArm(Arm):
+    """A UR arm in a SimWorld. See the module docstring for what is modelled."""
+
+    def __init__(self, world: SimWorld, *, name: str = "arm", params: urk.URParams = urk.UR5E,
+                 q_start: np.ndarray | None = None, tcp: np.ndarray | None = None,
+                 true_tcp: np.ndarray | None = None, repeatability: float = 3e-5,
+                 realtime: bool = False, rng: np.random.Generator | None = None,
+                 max_joint_speed: float = 3.14, path_step: float = 0.02,
+                 max_path_steps: int = 60) -> None:
+        self.name = name
+        self.world = world
+        self.params = params
+        self.q = np.array(Q_HOME if q_start is None else q_start, dtype=float).reshape(6)
+        if not params.within_limits(self.q):
+            raise DeviceError(f"{name}: start joints {np.round(self.q, 3).tolist()} outside limits")
+        self._tcp = np.eye(4) if tcp is None else np.array(tcp, dtype=float)
+        self.true_tool = self._tcp.copy() if true_tcp is None else np.array(true_tcp, dtype=float)
+        self.repeatability = float(repeatability)
+        self.realtime = bool(realtime)
+        self.rng = rng if rng is not None else world.rng
+        self.max_joint_speed = float(max_joint_speed)
+        self.path_step = float(path_step)
+        self.max_path_steps = int(max_path_steps)
+        self.payload: tuple[float, np.ndarray] = (0.0, np.zeros(3))
+        self.motion_log: list[Motion] = []
+        self._hand_guiding = False
+        self._free_axes = FreeAxes.ALL
+        self._protective = False
+        self._estop = False
+        self._pending_fault: tuple[str, int] | None = None  # (kind, moves until it triggers)
+        self._moving = False
+        self._stop_flag = threading.Event()
+        self._lock = threading.RLock()
+        world.arm = self
+        world.update_held()
+
+    # ------------------------------------------------------------------ truth (sim only)
+
+    def true_joints(self) -> np.ndarray:
+        return self.q.copy()
+
+    def true_flange_pose(self) -> np.ndarray:
+        return urk.fk(self.q, self.params)
+
+    def true_tool_pose(self) -> np.ndarray:
+        """TRUE ``T_base_tool`` of the physical tool centre."""
+        return self.true_flange_pose() @ self.true_tool
+
+    # ------------------------------------------------------------------ Arm interface
+
+    def pose(self) -> np.ndarray:
+        return urk.fk(self.q, self.params) @ self._tcp
+
+    def joints(self) -> np.ndarray:
+        return self.q.copy()
+
+    def tcp(self) -> np.ndarray:
+        return self._tcp.copy()
+
+    def set_tcp(self, T_flange_tcp: np.ndarray) -> None:
+        T = np.asarray(T_flange_tcp, dtype=float)
+        if T.shape != (4, 4):
+            raise DeviceError("set_tcp needs a 4x4 T_flange_tcp")
+        self._tcp = T.copy()
+
+    def set_payload(self, mass: float, cog: np.ndarray | None = None) -> None:
+        if mass < 0 or mass > 5.0:
+            raise DeviceError(f"payload {mass} kg outside 0..5 kg (UR5e)")
+        self.payload = (float(mass), np.zeros(3) if cog is None else np.asarray(cog, float).copy())
+
+    def status(self) -> ArmStatus:
+        bits = 1 << _BIT_NORMAL
+        msg = ""
+        if self._protective:
+            bits = (1 << _BIT_PROTECTIVE) | (1 << _BIT_STOPPED)
+            msg = "protective stop"
+        if self._estop:
+            bits = (1 << _BIT_ESTOP) | (1 << _BIT_ROBOT_ESTOP) | (1 << _BIT_STOPPED)
+            msg = "emergency stop"
+        return ArmStatus(connected=True, moving=self._moving, protective_stop=self._protective,
+                         emergency_stop=self._estop, hand_guiding=self._hand_guiding,
+                         safety_bits=bits, message=msg)
+
+    def stop(self) -> None:
+        self._stop_flag.set()
+
+    def inverse_kinematics(self, T_base_tcp: np.ndarray, q_near: np.ndarray | None = None
+                           ) -> np.ndarray:
+        T_flange = np.asarray(T_base_tcp, dtype=float) @ invert(self._tcp)
+        return urk.ik_nearest(T_flange, self.q if q_near is None else q_near, self.params)
+
+    def move_joints(self, q: np.ndarray, speed: float = 1.05, acceleration: float = 1.4) -> None:
+        with self._lock:
+            self._check_can_move()
+            q = np.asarray(q, dtype=float).reshape(6)
+            if not np.all(np.isfinite(q)):
+                raise DeviceError("joint target contains nan/inf")
+            if not self.params.within_limits(q):
+                bad = [i + 1 for i in range(6)
+                       if not self.params.q_min[i] <= q[i] <= self.params.q_max[i]]
+                raise UnreachableError(f"joint target outside the limits of joint(s) {bad}")
+            q0 = self.q.copy()
+            dq = float(np.max(np.abs(q - q0)))
+            n = int(np.clip(np.ceil(dq / 0.05), 1, self.max_path_steps))
+            qs = [q0 + (q - q0) * (k / n) for k in range(1, n + 1)]
+            q_end = self._noisy(q)
+            qs[-1] = q_end
+            dur = _trapezoid_time(dq, min(speed, self.max_joint_speed), acceleration)
+            self._execute("joints", q.copy(), qs, dur, speed, acceleration)
+
+    def move_linear(self, T_base_tcp: np.ndarray, speed: float = 0.25,
+                    acceleration: float = 1.2) -> None:
+        with self._lock:
+            self._check_can_move()
+            T_goal = np.asarray(T_base_tcp, dtype=float)
+            if T_goal.shape != (4, 4) or not np.all(np.isfinite(T_goal)):
+                raise DeviceError("move_linear needs a finite 4x4 T_base_tcp")
+            qs, dist = self._plan_linear(T_goal)
+            qs[-1] = self._noisy(qs[-1])
+            dur = _trapezoid_time(dist, speed, acceleration)
+            self._execute("linear", T_goal.copy(), qs, dur, speed, acceleration)
+
+    def start_hand_guiding(self, free_axes: FreeAxes = FreeAxes.ALL) -> None:
+        with self._lock:
+            self._check_can_move()
+            self._free_axes = FreeAxes(free_axes)
+            self._hand_guiding = True
+
+    def stop_hand_guiding(self) -> None:
+        self._hand_guiding = False
+
+    def describe(self) -> dict:
+        return {"name": self.name, "backend": "sim", "model": self.params.name,
+                "repeatability_m": self.repeatability, "state": self.status().message or "normal"}
+
+    # ------------------------------------------------------------------ hand-guiding (sim)
+
+    @property
+    def hand_guiding(self) -> bool:
+        return self._hand_guiding
+
+    @property
+    def free_axes(self) -> FreeAxes:
+        return self._free_axes
+
+    def guide_to(self, T_base_tcp: np.ndarray) -> np.ndarray:
+        """The operator pushes the TCP toward ``T_base_tcp`` (hand-guiding only).
+
+        Locked axes keep their current value (TRANSLATIONS keeps the orientation, ROTATIONS keeps
+        the TCP position). Returns the pose reached. Raises DeviceError outside hand-guiding.
+        """
+        with self._lock:
+            if not self._hand_guiding:
+                raise DeviceError("guide_to needs hand-guiding: call start_hand_guiding() first")
+            self._check_can_move()
+            T_goal = self._apply_free_axes(self.pose(), np.asarray(T_base_tcp, dtype=float))
+            self._guided_move("guide", T_goal)
+            return self.pose()
+
+    def jog(self, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0, drx: float = 0.0,
+            dry: float = 0.0, drz: float = 0.0) -> np.ndarray:
+        """Increment the TCP in the base frame (m, rad about base axes through the TCP)."""
+        with self._lock:
+            if not self._hand_guiding:
+                raise DeviceError("jog needs hand-guiding: call start_hand_guiding() first")
+            self._check_can_move()
+            m = np.asarray(self._free_axes, dtype=float)
+            T = self.pose()
+            T_goal = T.copy()
+            T_goal[:3, 3] += m[:3] * np.array([dx, dy, dz])
+            T_goal[:3, :3] = rotvec_to_matrix(m[3:] * np.array([drx, dry, drz])) @ T[:3, :3]
+            self._guided_move("jog", T_goal)
+            return self.pose()
+
+    def _apply_free_axes(self, T_cur: np.ndarray, T_goal: np.ndarray) -> np.ndarray:
+        m = np.asarray(self._free_axes, dtype=float)
+        out = T_cur.copy()
+        out[:3, 3] = T_cur[:3, 3] + m[:3] * (T_goal[:3, 3] - T_cur[:3, 3])
+        if m[3:].all():
+            out[:3, :3] = T_goal[:3, :3]
+        elif m[3:].any():
+            rv = matrix_to_rotvec(T_goal[:3, :3] @ T_cur[:3, :3].T) * m[3:]
+            out[:3, :3] = rotvec_to_matrix(rv) @ T_cur[:3, :3]
+        return out
+
+    def _guided_move(self, kind: str, T_goal: np.ndarray) -> None:
+        T_flange = T_goal @ invert(self._tcp)
+        q = urk.ik_nearest(T_flange, self.q, self.params)
+        T0 = self.pose()
+        dist = float(np.linalg.norm(T_goal[:3, 3] - T0[:3, 3]))
+        ang = rotation_angle(T_goal[:3, :3] @ T0[:3, :3].T)
+        # an operator moves a cobot at about 0.1 m/s and 0.5 rad/s
+        dur = max(dist / 0.1, ang / 0.5)
+        n = int(np.clip(np.ceil(max(dist / self.path_step, ang / 0.1)), 1, self.max_path_steps))
+        q0 = self.q.copy()
+        qs = [q0 + (q - q0) * (k / n) for k in range(1, n + 1)]
+        self._execute(kind, T_goal.copy(), qs, dur, 0.1, 0.5, check_faults=False)
+
+    # ------------------------------------------------------------------ faults (sim only)
+
+    def inject_protective_stop(self, after_moves: int = 0) -> None:
+        """Protective stop now, or halfway through the ``after_moves``-th next motion."""
+        if after_moves <= 0:
+            self._protective = True
+            self._hand_guiding = False
+        else:
+            self._pending_fault = ("protective_stop", int(after_moves))
+
+    def inject_emergency_stop(self, after_moves: int = 0) -> None:
+        if after_moves <= 0:
+            self._estop = True
+            self._hand_guiding = False
+        else:
+            self._pending_fault = ("emergency_stop", int(after_moves))
+
+    def clear_faults(self) -> None:
+        """Operator unlocks the protective stop / releases the e-stop (sim only)."""
+        self._protective = False
+        self._estop = False
+        self._pending_fault = None
+
+    # ------------------------------------------------------------------ internals
+
+    def _check_can_move(self) -> None:
+        if self._estop:
+            raise SafetyStopError(f"{self.name}: emergency stop active")
+        if self._protective:
+            raise SafetyStopError(f"{self.name}: protective stop active")
+
+    def _noisy(self, q_target: np.ndarray) -> np.ndarray:
+        """Where the arm really ends up: repeatability noise on the reached flange pose."""
+        if self.repeatability <= 0:
+            return q_target.copy()
+        sigma = self.repeatability / 3.0  # ISO 9283 RP ~ 3 sigma
+        T = urk.fk(q_target, self.params)
+        T_n = T.copy()
+        T_n[:3, 3] += self.rng.normal(0.0, sigma, 3)
+        T_n[:3, :3] = rotvec_to_matrix(self.rng.normal(0.0, sigma / 0.3, 3)) @ T[:3, :3]
+        try:
+            q = urk.ik_nearest(T_n, q_target, self.params)
+        except UnreachableError:
+            return q_target.copy()
+        if np.max(np.abs(q - q_target)) > 0.01:  # never let noise flip a branch
+            return q_target.copy()
+        return q
+
+    def _plan_linear(self, T_goal_tcp: np.ndarray) -> tuple[list[np.ndarray], float]:
+        """Joint samples along the straight TCP line; raises UnreachableError before moving."""
+        T0 = self.pose()
+        p0, p1 = T0[:3, 3], T_goal_tcp[:3, 3]
+        R0, R1 = T0[:3, :3], T_goal_tcp[:3, :3]
+        rv = matrix_to_rotvec(R1 @ R0.T)
+        dist = float(np.linalg.norm(p1 - p0))
+        ang = float(np.linalg.norm(rv))
+        n = int(np.clip(np.ceil(max(dist / self.path_step, ang / 0.1)), 1, self.max_path_steps))
+        inv_tcp = invert(self._tcp)
+        q_prev = self.q.copy()
+        qs = []
+        for k in range(1, n + 1):
+            s = k / n
+            T = make_T(rotvec_to_matrix(rv * s) @ R0, p0 + (p1 - p0) * s)
+            try:
+                q = urk.ik_nearest(T @ inv_tcp, q_prev, self.params)
+            except UnreachableError as e:
+                where = "target" if k == n else f"{100 * s:.0f}% along the line"
+                raise UnreachableError(f"{self.name}: linear move not possible ({where}): {e}"
+                                       ) from None
+            if np.max(np.abs(q - q_prev)) > 0.5:
+                raise UnreachableError(f"{self.name}: linear move passes through a singularity "
+                                       f"{100 * s:.0f}% along the line (joint flip); use a joint "
+                                       f"move or another approach")
+            qs.append(q)
+            q_prev = q
+        return qs, max(dist, ang * 0.1)
+
+    def _tool_points(self, qs: list[np.ndarray]) -> np.ndarray:
+        Twb = self.world.T_world_base()
+        return np.array([(Twb @ urk.fk(q, self.params) @ self.true_tool)[:3, 3] for q in qs])
+
+    def _execute(self, kind: str, target: Any, qs: list[np.ndarray], duration: float,
+                 speed: float, acceleration: float, check_faults: bool = True) -> None:
+        """Run a planned motion: faults, optional real time, tool-path checks, held objects."""
+        q0 = self.q.copy()
+        t0 = self.world.clock
+        stopped = None
+        if check_faults and self._pending_fault is not None:
+            fkind, left = self._pending_fault
+            if left <= 1:
+                self._pending_fault = None
+                qs = qs[: max(1, len(qs) // 2)]
+                duration /= 2.0
+                stopped = fkind
+            else:
+                self._pending_fault = (fkind, left - 1)
+        self._stop_flag.clear()
+        if self.realtime and duration > 0:
+            self._moving = True
+            try:
+                t_start = time.monotonic()
+                while (el := time.monotonic() - t_start) < duration:
+                    if self._stop_flag.wait(min(0.02, duration - el)):
+                        frac = (time.monotonic() - t_start) / duration
+                        qs = qs[: max(1, int(len(qs) * frac))]
+                        duration *= frac
+                        stopped = stopped or "stop"
+                        break
+            finally:
+                self._moving = False
+        self.q = qs[-1].copy()
+        self.world.advance(duration)
+        motion = Motion(kind, np.array(target), q0, self.q.copy(), t0, duration, speed,
+                        acceleration, self._tcp.copy(), stopped)
+        self.motion_log.append(motion)
+        self.world.update_held()
+        self.world.record_tool_path(self._tool_points([q0] + qs), len(self.motion_log) - 1)
+        if stopped == "protective_stop":
+            self._protective = True
+            self._hand_guiding = False
+            raise SafetyStopError(f"{self.name}: protective stop during {kind} move")
+        if stopped == "emergency_stop":
+            self._estop = True
+            self._hand_guiding = False
+            raise SafetyStopError(f"{self.name}: emergency stop during {kind} move")
+
+
+def from_config(config: Any, ctx: Any) -> SimArm:
+    """Registry factory for ("arm", "sim")."""
+    from aimm.cell import FieldReader
+
+    name = getattr(getattr(ctx, "device", None), "name", None) or "arm"
+    f = FieldReader(config, ctx.cell_path, f"devices.{name}")
+    f.check_unknown({"kind", "backend", "description", "model", "q_start", "tcp", "true_tcp",
+                     "repeatability", "realtime", "joint_limits", "max_joint_speed", "payload"})
+    model = f.str("model", "ur5e", choices=sorted(urk.MODELS))
+    params = urk.MODELS[model or "ur5e"]
+    lim = f.mapping("joint_limits")
+    if lim is not None:
+        lf = FieldReader(lim, ctx.cell_path, f"devices.{name}.joint_limits", f.problems)
+        lf.check_unknown({"min", "max"})
+        qmin = lf.vector("min", 6, params.q_min)
+        qmax = lf.vector("max", 6, params.q_max)
+        if np.any(qmin >= qmax):
+            lf.add(None, f"devices.{name}.joint_limits: min must be < max for every joint")
+        else:
+            params = params.with_limits(qmin, qmax)
+    q_start = f.vector("q_start", 6, Q_HOME)
+    tcp = f.pose("tcp", np.eye(4))
+    true_tcp = f.pose("true_tcp", tcp)
+    rep = f.float("repeatability", 3e-5, min=0.0, max=0.01)
+    realtime = f.bool("realtime", False)
+    mjs = f.float("max_joint_speed", 3.14, min=0.01)
+    payload = f.float("payload", 0.0, min=0.0)
+    if ctx.world is None:
+        f.add("backend", f"devices.{name}: the sim arm needs a world: section in the cell file")
+    if q_start is not None and not params.within_limits(q_start):
+        f.add("q_start", f"devices.{name}.q_start: outside the joint limits")
+    f.raise_if_problems()
+    arm = SimArm(ctx.world, name=name, params=params, q_start=q_start, tcp=tcp, true_tcp=true_tcp,
+                 repeatability=rep, realtime=realtime, rng=ctx.rng_for(name), max_joint_speed=mjs)
+    if payload:
+        arm.set_payload(payload)
+    return arm

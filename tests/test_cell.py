@@ -1,0 +1,165 @@
+"""Cell loading: the default sim cell builds; malformed files report FILE:LINE:COL."""
+
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aimm.cell import parse_cell, validate_cell_file
+from aimm.errors import DeviceError, InputFileError
+from aimm.geometry.transforms import invert, pose_error
+from primitives.cell import default_cell_path, load_cell
+from primitives.interfaces import Arm, Gripper, MobilePlatform, Mount
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "cell.yaml"
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+MINIMAL = """\
+name: mini
+world:
+  stations:
+    s1: {pose: [0, 0, 0.8, 0, 0, 0]}
+  objects:
+    - {name: block, type: box, pose: [0.5, 0, 0.85, 0, 0, 0], size: [0.04, 0.04, 0.04], movable: true}
+devices:
+  arm: {kind: arm, backend: sim, tcp: [0, 0, 0.15, 0, 0, 0]}
+  gripper: {kind: gripper, backend: sim}
+"""
+
+
+def test_default_cell_loads_with_roles():
+    assert default_cell_path().is_file()
+    cell = load_cell(seed=1)
+    assert cell.name == "sim-demo"
+    assert isinstance(cell.arm, Arm) and isinstance(cell.gripper, Gripper)
+    assert isinstance(cell.platform, MobilePlatform)
+    assert cell.world is not None and cell.world.station == "station_a"
+    assert set(cell.platform.stations()) >= {"station_a", "home"}
+    assert cell.services["vision"]["port"] == 5555
+    # every named frame resolves, world frames via the docked station's nominal base
+    for name in cell.frames:
+        T = cell.frame(name)
+        assert T.shape == (4, 4)
+    # the button offset in the QR frame agrees with the world truth
+    dt, dr = pose_error(cell.frame("button_in_qr"), cell.frame("button_a"))
+    assert dt < 1e-6 and dr < 1e-6
+    cell.close()
+
+
+def test_packaged_default_matches_repo_cell():
+    pkg = Path(__file__).resolve().parents[1] / "primitives" / "sim" / "cells" / "default.yaml"
+    assert pkg.read_text() == default_cell_path().read_text()
+
+
+def test_sensor_mounts_true_and_believed():
+    cell = load_cell(seed=2)
+    if not cell.mounts:
+        pytest.skip("no sensors in the default cell yet")
+    for name, m in cell.mounts.items():
+        spec = cell.spec.devices[name]
+        np.testing.assert_allclose(m.T_mount_sensor, spec.T_mount_sensor)
+        T = cell.T_base_sensor(name)
+        if m.mount is Mount.TOOL:
+            np.testing.assert_allclose(T, cell.arm.flange_pose() @ m.T_mount_sensor)
+
+
+def test_minimal_cell_and_seed_reproducible(tmp_path):
+    p = _write(tmp_path, MINIMAL)
+    a = load_cell(p, seed=5)
+    b = load_cell(p, seed=5)
+    T = a.arm.pose()
+    T[0, 3] += 0.05
+    a.arm.move_linear(T)
+    b.arm.move_linear(T)
+    np.testing.assert_array_equal(a.arm.joints(), b.arm.joints())
+    assert a.platform is None and a.cameras == {}
+
+
+def test_every_problem_reported_with_location(tmp_path):
+    p = _write(tmp_path, """\
+        name: bad
+        world:
+          stations: {s1: {pose: [0, 0, 0.8, 0, 0]}}
+          objects:
+            - {name: a, type: blob}
+        devices:
+          arm: {kind: arm, backend: warp}
+          cam: {kind: rgbd, backend: sim}
+          x: {kind: teleporter, backend: sim}
+        frames:
+          f: {frame: nowhere, pose: [0, 0, 0, 0, 0, 0]}
+        """)
+    with pytest.raises(InputFileError) as ei:
+        load_cell(p)
+    msgs = [str(pr) for pr in ei.value.problems]
+    text = "\n".join(msgs)
+    assert all(m.startswith(f"{p}:") for m in msgs)
+    assert "unknown backend 'warp' for arm (known: " in text and "sim" in text and "ur" in text
+    assert f"{p}:7:" in text  # the arm line
+    assert "devices.cam.pose: required" in text
+    assert "'teleporter' is not one of" in text
+    assert "'nowhere' is not base, world or a frame" in text
+
+
+def test_world_problems_have_locations(tmp_path):
+    p = _write(tmp_path, """\
+        name: bad-world
+        world:
+          stations: {s1: {pose: [0, 0, 0.8, 0, 0, 0]}}
+          start_station: s9
+          objects:
+            - {name: a, type: blob}
+            - {name: b, type: box, size: [0.1, -1, 0.1], colour: [1, 2, 3]}
+            - {name: b, type: sphere, radius: 0.01}
+        devices:
+          arm: {kind: arm, backend: sim}
+        """)
+    with pytest.raises(InputFileError) as ei:
+        load_cell(p)
+    text = "\n".join(str(pr) for pr in ei.value.problems)
+    assert f"{p}:4:" in text and "'s9' is not a station" in text
+    assert f"{p}:6:" in text and "'blob' is not one of" in text
+    assert "every value must be > 0" in text
+    assert "unknown key 'colour'" in text
+    assert "duplicate name 'b'" in text
+
+
+def test_yaml_syntax_error_and_missing_file(tmp_path):
+    p = _write(tmp_path, "name: x\ndevices: {arm: [\n")
+    problems = validate_cell_file(p)
+    assert problems and problems[0].line is not None and "YAML syntax" in problems[0].message
+    with pytest.raises(InputFileError, match="file not found"):
+        load_cell(tmp_path / "nope.yaml")
+
+
+def test_device_config_errors_from_factory(tmp_path):
+    p = _write(tmp_path, MINIMAL.replace("tcp: [0, 0, 0.15, 0, 0, 0]",
+                                         "tcp: [0, 0, 0.15], repeatability: -1, speed: 3"))
+    with pytest.raises(InputFileError) as ei:
+        load_cell(p)
+    text = "\n".join(str(pr) for pr in ei.value.problems)
+    assert "devices.arm.tcp: expected a list of 6 numbers" in text
+    assert "devices.arm.repeatability" in text and "unknown key 'speed'" in text
+    assert f"{p}:8:" in text
+
+
+def test_parse_cell_is_pure(tmp_path):
+    p = _write(tmp_path, MINIMAL)
+    spec = parse_cell(p, known_backends={"arm": ["sim"], "gripper": ["sim"]})
+    assert spec.devices["arm"].backend == "sim" and spec.world is not None
+    with pytest.raises(InputFileError, match=r"known: ur\)"):
+        parse_cell(p, known_backends={"arm": ["sim"], "gripper": ["ur"]})
+
+
+def test_unknown_device_name_and_context_manager(tmp_path):
+    with load_cell(_write(tmp_path, MINIMAL)) as cell:
+        with pytest.raises(DeviceError, match="no device 'camera'"):
+            cell.device("camera")
+        assert cell.device("arm") is cell.arm
+        T = cell.world.T_base_obj("block")
+        np.testing.assert_allclose(T, invert(cell.world.T_world_base()) @ cell.world.T_world_obj("block"))
