@@ -156,3 +156,72 @@ def test_determinism_and_high_resolution():
     assert col.shape == (960, 1280, 3) and dep.shape == (960, 1280)
     # depth keeps the IR sensor's native 640x480 lateral resolution: 2x2 blocks
     assert np.array_equal(dep[0::2, 0::2], dep[1::2, 1::2])
+
+
+# ------------------------------------------------------------------------------ devices
+
+
+class _StubWorld:
+    """The SimWorld surface the sensors use: scene, clock, sensor_pose_fn (TRUE poses)."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.clock = 12.5
+        self.T_world_base = make_T(t=[0.0, 0.0, 0.0])
+
+    def sensor_pose_fn(self, mount, T_mount_sensor):
+        T = np.asarray(T_mount_sensor, float)
+        return lambda: self.T_world_base @ T
+
+
+def _ctx(scene, seed=1):
+    from types import SimpleNamespace
+
+    w = _StubWorld(scene)
+    return SimpleNamespace(world=w, seed=seed, cell_path=None), w
+
+
+def test_rgbd_device_from_config_follows_true_pose():
+    from primitives import backends
+
+    s = wall_scene(1.5)
+    ctx, w = _ctx(s)
+    cam = backends.resolve("rgbd", "sim")({"mount": "base", "pose": [0, 0, 0, 0, 0, 0],
+                                           "depth_model": {"k_sigma": 0.0}}, ctx)
+    f = cam.capture()
+    assert f.color.shape == (480, 640, 3) and f.depth.shape == (480, 640)
+    assert f.timestamp == 12.5
+    assert np.median(f.depth[f.depth > 0]) == pytest.approx(1500, abs=8)
+    w.T_world_base = make_T(t=[0.0, 0.0, 0.5])  # platform moved 0.5 m toward the wall
+    f2 = cam.capture()
+    assert np.median(f2.depth[f2.depth > 0]) == pytest.approx(1000, abs=5)
+    hi = backends.resolve("rgbd", "sim")({"pose": [0, 0, 0, 0, 0, 0], "width": 1280, "height": 960}, ctx)
+    assert hi.capture().depth.shape == (960, 1280)
+    with pytest.raises(ValueError):
+        backends.resolve("rgbd", "sim")({"pose": [0] * 6, "depth_model": {"nope": 1}}, ctx)
+
+
+def test_zoom_camera_focal_grows_and_table_interpolates():
+    from aimm.errors import DeviceError
+    from primitives.sim.camera import SimZoomCamera, ZoomLens, interpolate_intrinsics
+
+    img, _ = qr_texture("ZOOM")
+    s = Scene([facing_plane("qr", 2.0, (0.3, 0.3), Material(texture=img))])
+    cam = SimZoomCamera(s, lambda: CAM, rng=np.random.default_rng(0))
+    f_prev = 0.0
+    for z in (0, 4000, 8000, 16000):
+        cam.set_zoom(z)
+        assert abs(cam.zoom() - z) <= cam.zoom_error_counts
+        fx = cam.intrinsics().fx
+        assert fx > f_prev
+        f_prev = fx
+    assert cam.true_intrinsics().fx / ZoomLens().intrinsics(0).fx == pytest.approx(20 ** (cam.zoom() / 16384))
+    frame = cam.capture()
+    assert frame.zoom == cam.zoom() and frame.image.shape == (720, 1280, 3)
+    with pytest.raises(DeviceError):
+        cam.set_zoom(20000)
+    lens = ZoomLens()
+    table = [(z, lens.intrinsics(z)) for z in (0, 4096, 8192, 12288, 16384)]
+    mid = interpolate_intrinsics(table, 6000)
+    assert mid.fx == pytest.approx(lens.intrinsics(6000).fx, rel=1e-9)  # log-linear focal exact
+    assert np.allclose(mid.D[:2], lens.intrinsics(6000).D[:2], atol=0.01)

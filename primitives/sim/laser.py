@@ -205,9 +205,12 @@ class SimLaserScanner3D(LaserScanner3D):
 
     @classmethod
     def from_config(cls, config: Any, ctx: Any) -> "SimLaserScanner3D":
-        from primitives.sim.camera import sim_device_args
+        from primitives.sim.camera import config_error, sim_device_args
 
         a = sim_device_args(config, ctx, "laser",
                             extra_keys=set(LaserParams.__dataclass_fields__))
-        params = LaserParams.from_dict(a.params)
+        try:
+            params = LaserParams.from_dict(a.params)
+        except (TypeError, ValueError) as e:
+            raise config_error(config, ctx, None, f"devices.{a.name}: {e}") from None
         return cls(a.scene, a.pose_fn, params, a.rng, a.name, a.clock)

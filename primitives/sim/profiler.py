@@ -140,8 +140,12 @@ class SimProfileSensor(ProfileSensor):
 
     @classmethod
     def from_config(cls, config: Any, ctx: Any) -> "SimProfileSensor":
-        from primitives.sim.camera import sim_device_args
+        from primitives.sim.camera import config_error, sim_device_args
 
         a = sim_device_args(config, ctx, "profiler",
                             extra_keys=set(ProfileParams.__dataclass_fields__))
-        return cls(a.scene, a.pose_fn, ProfileParams.from_dict(a.params), a.rng, a.name, a.clock)
+        try:
+            params = ProfileParams.from_dict(a.params)
+        except (TypeError, ValueError) as e:
+            raise config_error(config, ctx, None, f"devices.{a.name}: {e}") from None
+        return cls(a.scene, a.pose_fn, params, a.rng, a.name, a.clock)

@@ -1,0 +1,107 @@
+"""Simulated structured-light RGB-D camera (Kinect v1 / Asus Xtion class, seed 001 §3).
+
+Why a device on top of ``render.render``: skills talk to ``RGBDCamera``; the sim backend only
+adds where the camera is (the TRUE pose, which follows the arm for tool mounts), what it believes
+its intrinsics are, and a per-device seeded generator. ``last_truth`` keeps the ground truth of
+the last capture (true depth, object labels, true pose) for tests and benchmarks.
+
+Pose convention: the mount pose is that of the colour camera's *optical* frame (x right, y down,
+z forward); depth is registered to the colour image (with the model's small misregistration).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from aimm.geometry.camera import CameraIntrinsics
+from primitives.interfaces import RGBDCamera, RGBDFrame
+from primitives.sim.camera import (_believed_intrinsics, _dataclass_from, config_error,
+                                   intrinsics_from_params, sim_device_args)
+from primitives.sim.render import ColorModel, RenderResult, StructuredLightModel, render
+from primitives.sim.scene import Scene
+
+#: Xtion Pro Live colour camera: ~58 x 45 deg FOV; mild barrel distortion
+DEFAULT_HFOV_DEG = 58.0
+DEFAULT_D = (0.04, -0.11, 0.0005, -0.0003, 0.0)
+
+
+@dataclass
+class RGBDTruth:
+    """Ground truth of one capture."""
+
+    T_world_cam: np.ndarray
+    result: RenderResult
+
+
+class SimRGBDCamera(RGBDCamera):
+    def __init__(self, scene: Scene | Callable[[], Scene], pose_fn: Callable[[], np.ndarray],
+                 intrinsics: CameraIntrinsics | None = None,
+                 model: StructuredLightModel | None = None, rng: np.random.Generator | None = None,
+                 name: str = "rgbd", color_model: ColorModel | None = None,
+                 believed: CameraIntrinsics | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
+        self._scene = scene
+        self._pose_fn = pose_fn
+        self._true = intrinsics or CameraIntrinsics.from_fov(
+            640, 480, np.radians(DEFAULT_HFOV_DEG), name, np.array(DEFAULT_D))
+        self._believed = believed
+        self.model = model or StructuredLightModel()
+        self.color_model = color_model or ColorModel()
+        self._rng = rng if rng is not None else np.random.default_rng()
+        self.name = name
+        self._clock = clock or time.time
+        self.last_truth: RGBDTruth | None = None
+
+    @property
+    def scene(self) -> Scene:
+        return self._scene() if callable(self._scene) else self._scene
+
+    def true_pose(self) -> np.ndarray:
+        """TRUE ``T_world_camera`` (colour optical frame) now."""
+        return np.asarray(self._pose_fn(), dtype=float)
+
+    def true_intrinsics(self) -> CameraIntrinsics:
+        return self._true
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """The calibration the cell provides (``camera_info``), else the true lens — as a real
+        Xtion reports its factory intrinsics."""
+        return self._believed or self._true
+
+    def capture(self) -> RGBDFrame:
+        T = self.true_pose()
+        r = render(self.scene, T, self._true, self.model, self._rng, self.color_model)
+        self.last_truth = RGBDTruth(T, r)
+        return RGBDFrame(color=r.color, depth=r.depth, intrinsics=self.intrinsics(),
+                         timestamp=self._clock(), frame_id=f"{self.name}_optical")
+
+    def describe(self) -> dict:
+        d = super().describe()
+        d.update(model="sim structured-light RGB-D (Kinect/Xtion class)",
+                 resolution=[self._true.width, self._true.height],
+                 depth_native=[self.model.native_width, self.model.native_height],
+                 calibrated=self._believed is not None)
+        return d
+
+    @classmethod
+    def from_config(cls, config: Any, ctx: Any) -> "SimRGBDCamera":
+        """Cell keys: ``width``/``height`` (640x480 or 1280x960), ``hfov_deg`` or ``K``, ``D``,
+        ``camera_info`` (believed calibration file), ``depth_model`` {StructuredLightModel
+        fields}, ``color_model`` {ColorModel fields}."""
+        keys = {"width", "height", "hfov_deg", "K", "D", "camera_info", "depth_model", "color_model"}
+        a = sim_device_args(config, ctx, "rgbd", keys)
+        p = a.params
+        try:
+            intr = intrinsics_from_params(p, (640, 480), DEFAULT_HFOV_DEG, DEFAULT_D, a.name)
+            model = _dataclass_from(StructuredLightModel, p.get("depth_model"))
+            cm = _dataclass_from(ColorModel, p.get("color_model"))
+        except (TypeError, ValueError) as e:
+            raise config_error(config, ctx, None, f"devices.{a.name}: {e}") from None
+        return cls(a.scene, a.pose_fn, intr, model, a.rng, a.name, cm,
+                   _believed_intrinsics(p, a.base_dir), a.clock)
+
