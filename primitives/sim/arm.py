@@ -318,6 +318,10 @@ class SimArm(Arm):
         ang = float(np.linalg.norm(rv))
         n = int(np.clip(np.ceil(max(dist / self.path_step, ang / 0.1)), 1, self.max_path_steps))
         inv_tcp = invert(self._tcp)
+        try:  # the target first: the clearest reason
+            urk.ik_nearest(T_goal_tcp @ inv_tcp, self.q, self.params)
+        except UnreachableError as e:
+            raise UnreachableError(f"{self.name}: linear move target not reachable: {e}") from None
         q_prev = self.q.copy()
         qs = []
         for k in range(1, n + 1):
