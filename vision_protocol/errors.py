@@ -72,3 +72,11 @@ class ServerError(VisionError):
         self.server_message = message
         self.details = details or {}
         super().__init__(f"vision server error {self.code} {self.name}: {message}")
+
+
+class CameraFailure(Exception):
+    """Server side: a server camera could not deliver an image (reply -10 camera_error)."""
+
+
+class NotFound(Exception):
+    """Server side: unknown job, test or camera name (reply -9 not_found)."""
