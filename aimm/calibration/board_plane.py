@@ -98,18 +98,26 @@ def _robust_refit(pts: np.ndarray, plane: Plane, noise: float) -> tuple[Plane, n
     return plane, keep
 
 
-def find_board_plane(points: np.ndarray, board: BoardSpec, static: np.ndarray | None = None,
+def find_board_plane(points: np.ndarray, board: BoardSpec | tuple[float, float],
+                     static: np.ndarray | None = None,
                      noise: float = 0.0015, rng: np.random.Generator | None = None,
                      max_planes: int = 6, size_tolerance: float = 0.2) -> tuple[BoardPlaneResult | None, str]:
-    """Best board candidate in one cloud, or (None, reason)."""
+    """Best board candidate in one cloud, or (None, reason).
+
+    ``board`` is a chessboard spec or just the (width, height) of a plain flat board, m.
+    """
     rng = np.random.default_rng(0) if rng is None else rng
     P = np.asarray(points, dtype=float)
     if len(P) < 50:
         return None, f"only {len(P)} laser points"
     static = np.zeros(len(P), bool) if static is None else static
-    W, H = sorted(board.outer_size, reverse=True)
+    if isinstance(board, BoardSpec):
+        W, H = sorted(board.outer_size, reverse=True)
+        cell = max(0.02, 0.6 * board.square)
+    else:
+        W, H = sorted((float(board[0]), float(board[1])), reverse=True)
+        cell = 0.02
     thr = max(3.0 * noise, 0.004)
-    cell = max(0.02, 0.6 * board.square)
     pool = np.flatnonzero(~static)
     if len(pool) < 30:
         pool = np.arange(len(P))
@@ -156,7 +164,7 @@ def find_board_plane(points: np.ndarray, board: BoardSpec, static: np.ndarray | 
     return best, ""
 
 
-def find_board_planes(clouds: Sequence[np.ndarray], board: BoardSpec, noise: float = 0.0015,
+def find_board_planes(clouds: Sequence[np.ndarray], board: BoardSpec | tuple[float, float], noise: float = 0.0015,
                       seed: int = 0) -> list[tuple[BoardPlaneResult | None, str]]:
     """Board plane per view, using that the background is the same in every view."""
     masks = static_mask(clouds)

@@ -119,10 +119,12 @@ def refine_point_to_plane(T0: np.ndarray, planes_a: Sequence[Plane], points_b: S
 
 # --- geometry check -------------------------------------------------------------------------------
 
-def check_normals(normals: np.ndarray, n_min: int = 3) -> list[str]:
+def check_normals(normals: np.ndarray, n_min: int = 3, horizontal: Sequence[float] = (1.0, 0.0, 0.0),
+                  vertical: Sequence[float] = (0.0, 1.0, 0.0), viewer: str = "the camera") -> list[str]:
     """Raise ``CalibrationError`` (saying what views to add) if the normals cannot fix 6 DOF.
 
-    ``normals`` are in the camera optical frame (x right, y down, z forward). Returns warnings.
+    ``normals`` in the sensor frame whose ``horizontal`` and ``vertical`` axes are given (defaults:
+    camera optical frame, x right, y down). Returns warnings for weak but solvable geometry.
     """
     k = len(normals)
     if k < n_min:
@@ -140,14 +142,13 @@ def check_normals(normals: np.ndarray, n_min: int = 3) -> list[str]:
             "board normal is unobservable; tilt the board about its horizontal axis and turn it "
             "about its vertical axis between views (about 20-40 deg each way)")
     if spread[1] < MIN_SPREAD_DEG:
-        weak = E[:, 1]  # eigh ascending among the plane's two: index 1 is the second smallest of 3
-        # E[:, 0] is ~m (zero variance); E[:, 1] the weak in-plane direction; E[:, 2] the strong one.
+        weak = E[:, 1]  # E[:, 0] ~ mean normal (no variance), E[:, 1] weak, E[:, 2] strong
         axis = np.cross(m, weak)  # rotating about this axis moves the normal along ``weak``
-        if abs(axis[0]) >= abs(axis[1]):
+        if abs(axis @ np.asarray(horizontal, float)) >= abs(axis @ np.asarray(vertical, float)):
             what = ("tilt the board about its horizontal axis (top edge towards, then away from "
-                    "the camera)")
+                    f"{viewer})")
         else:
-            what = "turn the board about its vertical axis (left edge towards, then away from the camera)"
+            what = f"turn the board about its vertical axis (left edge towards, then away from {viewer})"
         raise CalibrationError(
             f"board normals span only one direction (spread {spread[0]:.1f} deg one way, "
             f"{spread[1]:.1f} deg the other): {what} in some views")
