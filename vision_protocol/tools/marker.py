@@ -1,6 +1,7 @@
 """QR codes and ArUco markers. Centre = mean of the four corners, angle = direction of the
 marker's top edge (corner 0 -> 1). With ``size_m`` and intrinsics: 3D pose by IPPE_SQUARE
-(keeps the lower-reprojection-error solution of the two)."""
+(keeps the lower-reprojection-error solution of the two) in a marker frame with x along the top
+edge, y down the left edge, z into the marker (the camera's axes when seen head-on)."""
 
 from __future__ import annotations
 
@@ -75,9 +76,7 @@ class MarkerTool(Tool):
 
 def _pose(corners: np.ndarray, size: float, intr) -> np.ndarray | None:
     s = size / 2
-    obj = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], float)
-    # Image corners go TL, TR, BR, BL with v down; marker frame has y up -> flip to y down.
-    obj[:, 1] *= -1
+    obj = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], float)  # IPPE_SQUARE order
     try:
         n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, corners.reshape(4, 1, 2), intr.K, intr.D,
                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
@@ -87,6 +86,9 @@ def _pose(corners: np.ndarray, size: float, intr) -> np.ndarray | None:
         return None
     k = int(np.argmin(np.asarray(errs).reshape(-1))) if errs is not None else 0
     R, _ = cv2.Rodrigues(rvecs[k])
+    # OpenCV's marker frame has y up and z out of the marker; report x along the top edge,
+    # y down the left edge, z into the marker: identical to the camera axes when seen head-on.
+    R = R @ np.diag([1.0, -1.0, -1.0])
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, np.asarray(tvecs[k]).reshape(3)
     return T
