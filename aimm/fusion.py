@@ -197,68 +197,15 @@ class FusedScan:
 
 def write_ply(path: str | Path, points: np.ndarray, colors_rgb: np.ndarray | None = None,
               normals: np.ndarray | None = None, binary: bool = True) -> Path:
-    """Write a PLY point cloud (uses aimm.pointcloud when available)."""
-    try:  # E1's PLY I/O, when present, is the project's one PLY writer
-        from aimm import pointcloud  # type: ignore[attr-defined]
+    """Write a PLY point cloud through the project's one PLY writer (aimm.pointcloud)."""
+    from aimm.pointcloud import PointCloud
+    from aimm.pointcloud import write_ply as _write
 
-        if hasattr(pointcloud, "write_ply"):
-            return _call_pointcloud_writer(pointcloud.write_ply, path, points, colors_rgb, normals, binary)
-    except ImportError:
-        pass
-    return _write_ply_local(path, points, colors_rgb, normals, binary)
-
-
-def _call_pointcloud_writer(fn, path, points, colors_rgb, normals, binary) -> Path:
-    import inspect
-
-    params = inspect.signature(fn).parameters
-    kw = {}
-    if "colors" in params and colors_rgb is not None:
-        kw["colors"] = colors_rgb
-    if "normals" in params and normals is not None:
-        kw["normals"] = normals
-    if "binary" in params:
-        kw["binary"] = binary
-    if colors_rgb is not None and "colors" not in params:
-        return _write_ply_local(path, points, colors_rgb, normals, binary)
-    fn(path, points, **kw)
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    _write(path, PointCloud(P, colors=None if colors_rgb is None else np.asarray(colors_rgb, np.uint8),
+                            normals=None if normals is None else np.asarray(normals, float)),
+           binary=binary, comment="aimm fused scan (laser frame unless noted)")
     return Path(path)
-
-
-def _write_ply_local(path, points, colors_rgb, normals, binary) -> Path:
-    import os
-
-    path = Path(path)
-    P = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    fields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
-    cols = [P]
-    if normals is not None:
-        fields += [("nx", "f4"), ("ny", "f4"), ("nz", "f4")]
-    if colors_rgb is not None:
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    rec = np.empty(len(P), dtype=[(n, "<" + t) for n, t in fields])
-    rec["x"], rec["y"], rec["z"] = P[:, 0], P[:, 1], P[:, 2]
-    if normals is not None:
-        Nn = np.asarray(normals, dtype=np.float32)
-        rec["nx"], rec["ny"], rec["nz"] = Nn[:, 0], Nn[:, 1], Nn[:, 2]
-    if colors_rgb is not None:
-        C = np.asarray(colors_rgb, dtype=np.uint8)
-        rec["red"], rec["green"], rec["blue"] = C[:, 0], C[:, 1], C[:, 2]
-    ply_type = {"f4": "float", "u1": "uchar"}
-    header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
-              "comment aimm fused scan", f"element vertex {len(P)}"]
-    header += [f"property {ply_type[t]} {n}" for n, t in fields] + ["end_header"]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode("ascii"))
-        if binary:
-            f.write(rec.tobytes())
-        else:
-            for r in rec:
-                f.write((" ".join(f"{x:.6f}" if isinstance(x, np.floating) else str(int(x))
-                                  for x in r) + "\n").encode("ascii"))
-    os.replace(tmp, path)
-    return path
 
 
 # ------------------------------------------------------------------------------ laser grid
@@ -312,20 +259,31 @@ def beam_directions(scan: LaserScan) -> tuple[np.ndarray, str]:
     return D[ii, jj], "nearest_valid"
 
 
-def laser_normals(scan: LaserScan, window: int = 2, jump_factor: float = 10.0) -> np.ndarray:
-    """Per-point normals (rows, cols, 3) in the laser frame, fitted by PCA over the
-    (2*window+1)^2 grid neighbourhood, skipping neighbours across a range jump. Oriented toward
-    the scanner; nan where invalid or fewer than 4 neighbours."""
+def laser_normals(scan: LaserScan, window: int = 3, jump_factor: float = 10.0,
+                  plane_tolerance: float = 0.005) -> np.ndarray:
+    """Per-point normals (rows, cols, 3) in the laser frame, oriented toward the scanner; nan where
+    invalid or fewer than 4 usable neighbours.
+
+    Two PCA passes over the (2*window+1)^2 grid neighbourhood: the first skips neighbours across a
+    range jump, the second also those farther than ``plane_tolerance`` from the first plane, so a
+    normal next to a crease (box edge) is fitted to its own face, not averaged across the corner.
+    """
     P = np.where(scan.valid[..., None], scan.points, np.nan).astype(np.float64)
-    R, C = scan.valid.shape
     r = np.linalg.norm(P, axis=-1)
     step = _angular_step(scan)
+    n1 = _pca_normals(P, r, window, jump_factor * step, None, plane_tolerance)
+    n2 = _pca_normals(P, r, window, jump_factor * step, n1, plane_tolerance)
+    return np.where(np.isfinite(n2), n2, n1)
+
+
+def _pca_normals(P, r, window, jump_per_step, n_prev, tau) -> np.ndarray:
+    R, C = r.shape
     Pp = np.pad(P, ((window, window), (window, window), (0, 0)), constant_values=np.nan)
     rp = np.pad(r, window, constant_values=np.nan)
     # sums of centred coordinates and their products (6 unique second moments)
     s = [np.zeros((R, C)) for _ in range(9)]
     n = np.zeros((R, C))
-    rstep = r * step * jump_factor
+    rstep = r * jump_per_step
     for di in range(-window, window + 1):
         for dj in range(-window, window + 1):
             if di == 0 and dj == 0:
@@ -333,11 +291,16 @@ def laser_normals(scan: LaserScan, window: int = 2, jump_factor: float = 10.0) -
             Q = Pp[window + di:window + di + R, window + dj:window + dj + C]
             rq = rp[window + di:window + di + R, window + dj:window + dj + C]
             lim = np.maximum(0.01, rstep * max(abs(di), abs(dj)))
+            dx = Q[..., 0] - P[..., 0]
+            dy = Q[..., 1] - P[..., 1]
+            dz = Q[..., 2] - P[..., 2]
             with np.errstate(invalid="ignore"):
                 use = np.abs(rq - r) < lim  # False where either is nan
-            dx = np.where(use, Q[..., 0] - P[..., 0], 0.0)
-            dy = np.where(use, Q[..., 1] - P[..., 1], 0.0)
-            dz = np.where(use, Q[..., 2] - P[..., 2], 0.0)
+                if n_prev is not None:
+                    use &= np.abs(dx * n_prev[..., 0] + dy * n_prev[..., 1] + dz * n_prev[..., 2]) < tau
+            dx = np.where(use, dx, 0.0)
+            dy = np.where(use, dy, 0.0)
+            dz = np.where(use, dz, 0.0)
             s[0] += dx; s[1] += dy; s[2] += dz
             s[3] += dx * dx; s[4] += dx * dy; s[5] += dx * dz
             s[6] += dy * dy; s[7] += dy * dz; s[8] += dz * dz
@@ -491,7 +454,7 @@ def _grey(image: np.ndarray) -> np.ndarray:
 
 def fuse(scan: LaserScan, image: np.ndarray, intrinsics: CameraIntrinsics, T_camera_laser: np.ndarray,
          *, method: str = "mesh", T_base_camera: np.ndarray | None = None, dark_threshold: int = 40,
-         normal_window: int = 2, jump_factor: float = 10.0, meta: dict | None = None) -> FusedScan:
+         normal_window: int = 3, jump_factor: float = 10.0, meta: dict | None = None) -> FusedScan:
     """Fuse one scan with one image taken from ``T_camera_laser`` (maps laser points to camera).
 
     ``method="mesh"`` (default): triangulated scan grid rasterised into the image (see module doc).

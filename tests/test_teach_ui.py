@@ -116,9 +116,15 @@ def test_server_refuses_non_loopback(fused):
 
 
 def test_build_path_checks_and_tool_poses(fused):
-    clicks = _ok_pixels(fused, 3)
+    clicks = [{"u": 280, "v": 200}, {"u": 300, "v": 230}, {"u": 300, "v": 260}]  # on the box front face
+    assert all(fused.status[c["v"], c["u"]] == PixelStatus.OK for c in clicks)
     rec = build_path(fused, clicks, approach_offset=0.05, standoff=0.002, mode="trace")
     assert rec["mode"] == "trace" and rec["standoff"] == 0.002
+    # a straight trace from the box face to the wall behind it would cut through the box
+    with pytest.raises(PathError, match="from point 1 to 2 passes .* under the surface"):
+        build_path(fused, [{"u": 300, "v": 260}, {"u": 600, "v": 260}], mode="trace")
+    # the same clicks as separate points (approach and retreat at each) are fine
+    assert len(build_path(fused, [{"u": 300, "v": 260}, {"u": 600, "v": 260}], mode="points")["points"]) == 2
     for bad in ({"mode": "zigzag"}, {"standoff": 0.06}, {"speed": 0.0}):
         with pytest.raises(PathError):
             build_path(fused, clicks, **bad)

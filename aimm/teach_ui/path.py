@@ -79,10 +79,43 @@ def build_path(fused: FusedScan, clicks: list[dict], *, approach_offset: float =
         pts.append({"pixel": [r["u"], r["v"]], "position": r["position"], "normal": r["normal"]})
     if problems:
         raise PathError("no laser data under " + "; ".join(problems))
+    if mode == "trace":
+        cuts = trace_cuts(fused, [(c["u"], c["v"]) for c in clicks], standoff)
+        if cuts:
+            raise PathError("the straight line " + "; ".join(cuts) + ": add a point in between "
+                            "or use mode 'points'")
     frame = "base" if fused.T_base_camera is not None else "camera"
     return {"frame": frame, "mode": mode, "approach_offset": float(approach_offset),
             "standoff": float(standoff), "speed": float(speed), "points": pts,
             "image_size": [fused.intrinsics.width, fused.intrinsics.height]}
+
+
+def trace_cuts(fused: FusedScan, pixels: list[tuple[float, float]], standoff: float,
+               tolerance: float = 0.003, samples: int = 40) -> list[str]:
+    """Segments of a traced path that pass under the scanned surface (seen from the camera)."""
+    pts = []
+    for u, v in pixels:
+        s = fused.sample(u, v)
+        pts.append(s.point + standoff * s.normal)
+    out = []
+    H, W = fused.shape
+    for i in range(len(pts) - 1):
+        t = np.linspace(0.0, 1.0, samples)[1:-1, None]
+        q = pts[i] + t * (pts[i + 1] - pts[i])
+        uv = fused.intrinsics.project(q)
+        worst = 0.0
+        for (uu, vv), qq in zip(uv, q):
+            if not np.isfinite(uu):
+                continue
+            iu, iv = int(round(uu)), int(round(vv))
+            if not (0 <= iu < W and 0 <= iv < H) or fused.status[iv, iu] != PixelStatus.OK:
+                continue
+            surf = fused.points[iv, iu]
+            depth_under = float(np.linalg.norm(qq) - np.linalg.norm(surf))
+            worst = max(worst, depth_under)
+        if worst > tolerance:
+            out.append(f"from point {i + 1} to {i + 2} passes {worst * 1000:.0f} mm under the surface")
+    return out
 
 
 def tool_poses(points: np.ndarray, normals: np.ndarray, offset: float,
