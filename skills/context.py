@@ -97,6 +97,17 @@ class SkillContext:
                                         timeout=float(conf.get("timeout", 5.0)))
         return self._vision
 
+    def prepare(self) -> None:
+        """Ready the devices before a run or teach session (activates a gripper that is not)."""
+        g = self.gripper
+        if g is not None:
+            try:
+                ready = g.status().activated
+            except Exception:  # noqa: BLE001 - a status that cannot be read: activate anyway
+                ready = False
+            if not ready:
+                g.activate()
+
     def close(self) -> None:
         if self._vision is not None:
             try:

@@ -101,9 +101,10 @@ class WorldModel:
     def from_cell(cls, cell: Any) -> "WorldModel":
         """Seed from a cell: base-fixed frames are usable at once, station frames are nominal.
 
-        ``cell.frames`` maps names to poses; a key ``T_world_<name>`` (or a name listed in
-        ``cell.world_frames``) is a station frame and needs calibration, anything else
-        (``T_base_<name>`` or a bare name) is fixed to the robot base.
+        ``cell.frames`` maps names to poses and ``cell.frame_refs`` says what each is relative to
+        (``base`` or ``world``). A world (station) frame needs a calibration before motions may
+        use it, because the platform docks with an error; its nominal value is kept for hints and
+        for calibration skills to start from.
         """
         wm = cls()
         platform = getattr(cell, "platform", None)
@@ -113,25 +114,15 @@ class WorldModel:
             except Exception:  # noqa: BLE001 - a platform that cannot tell is simply "unknown"
                 wm.station = None
         frames = getattr(cell, "frames", None) or {}
-        world_names = set(getattr(cell, "world_frames", ()) or ())
-        T_world_base = None
+        refs = getattr(cell, "frame_refs", None) or {}
         for key, T in frames.items():
-            T = np.asarray(T, dtype=float)
-            if key.startswith("T_world_") or key in world_names:
-                name = key[len("T_world_"):] if key.startswith("T_world_") else key
-                if T_world_base is None:
-                    T_world_base = _nominal_T_world_base(cell)
-                if T_world_base is not None:
-                    wm.nominal[name] = np.linalg.inv(T_world_base) @ T
+            ref = refs.get(key, "world" if key.startswith("T_world_") else "base")
+            name = key.split("_", 2)[2] if key.startswith(("T_world_", "T_base_")) else key
+            if ref == "world":
+                try:
+                    wm.nominal[name] = np.asarray(cell.frame(key), float)
+                except Exception:  # noqa: BLE001 - not docked: no nominal value either
+                    pass
             else:
-                name = key[len("T_base_"):] if key.startswith("T_base_") else key
-                wm.frames[name] = FrameEstimate(T.copy(), "cell", time.time(), None)
+                wm.frames[name] = FrameEstimate(np.asarray(T, float).copy(), "cell", time.time())
         return wm
-
-
-def _nominal_T_world_base(cell: Any) -> np.ndarray | None:
-    fn = getattr(cell, "nominal_T_world_base", None)
-    try:
-        return np.asarray(fn(), float) if callable(fn) else None
-    except Exception:  # noqa: BLE001
-        return None

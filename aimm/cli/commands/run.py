@@ -1,0 +1,106 @@
+"""``aimm run TASK``: validate, build the cell, run (or dry-run) the task, print the summary."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+from aimm.cli import add_json_flag, emit_json
+from aimm.errors import AimmError
+
+EXIT = {"completed": 0, "dry_run_ok": 0, "dry_run_failed": 1, "aborted": 3, "safety_stop": 4,
+        "stopped": 130}
+
+
+def add_run_options(p) -> None:
+    p.add_argument("--cell", metavar="CELL", help="cell YAML (default: the task's 'cell:' or the "
+                                                  "built-in simulated cell)")
+    p.add_argument("--seed", type=int, help="sim seed (noise, docking errors)")
+    p.add_argument("--taught", metavar="DIR", help="taught-instance folder (default: the task's "
+                                                   "'taught:', $AIMM_TAUGHT or ./taught)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check every pre-condition (reachability, held object, calibrated "
+                        "frames) without moving anything")
+    p.add_argument("--log-dir", metavar="DIR", help="run logs and resume records "
+                                                    "(default $AIMM_RUNS or ./runs)")
+    p.add_argument("--operator-script", metavar="FILE",
+                   help="answer operator questions from a YAML script instead of the terminal")
+    p.add_argument("--quiet", action="store_true", help="no per-step lines")
+    add_json_flag(p)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run a task file on a cell",
+                       description="Run a YAML task on a cell. Ctrl-C stops the arm safely and "
+                                   "records where the task was (resume with --resume); SIGUSR1 "
+                                   "pauses, SIGUSR2 resumes (or write pause/resume/stop into "
+                                   "RUNS/<task>.control). Exit 0 completed, 1 dry-run problems, "
+                                   "2 invalid file, 3 aborted, 4 safety stop, 130 stopped.")
+    p.add_argument("task", help="task YAML file")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the last stopped run of this task from its last safe step")
+    add_run_options(p)
+    p.set_defaults(func=run)
+
+
+def make_operator(args) -> Any:
+    if getattr(args, "operator_script", None):
+        from primitives.operator.scripted import ScriptedOperator
+
+        return ScriptedOperator(args.operator_script)
+    from primitives.operator.terminal import TerminalOperator
+
+    # human prompts must not pollute --json output on stdout
+    return TerminalOperator(stdout=sys.stderr if getattr(args, "json", False) else sys.stdout)
+
+
+def run_task(task_path: str | Path, args) -> int:
+    from aimm.taught import TaughtStore
+    from primitives.cell import load_cell
+    from skills.context import SkillContext
+    from tasks.loader import load_task
+    from tasks.runner import Runner, print_summary
+
+    task = load_task(task_path, taught_dir=args.taught)  # every problem before anything moves
+    operator = make_operator(args)
+    cell = load_cell(args.cell or task.cell, seed=args.seed, operator=operator)
+    out = sys.stderr if args.json else sys.stdout
+    try:
+        ctx = SkillContext(cell, taught=TaughtStore(task.taught_dir))
+        if not args.dry_run:
+            ctx.prepare()
+        if not args.quiet:
+            mode = "dry run of" if args.dry_run else "running"
+            print(f"{mode} '{task.name}' on cell '{cell.name}' ({len(task.leaf_steps())} steps)",
+                  file=out, flush=True)
+        runner = Runner(task, ctx, log_dir=args.log_dir, dry_run=args.dry_run, out=out,
+                        resume=getattr(args, "resume", False), quiet=args.quiet)
+        summary = runner.run()
+    finally:
+        cell.close()
+    if args.json:
+        emit_json(summary.to_dict())
+    else:
+        from rich.console import Console
+
+        print_summary(summary, Console())
+    code = EXIT.get(summary.status, 1)
+    if code:
+        msg = {"dry_run_failed": f"dry run found {len(summary.problems)} problem(s)",
+               "aborted": "task aborted", "safety_stop": "safety stop",
+               "stopped": "stopped safely"}.get(summary.status, summary.status)
+        if summary.stopped_at:
+            msg += f" at step '{summary.stopped_at}'"
+        if summary.failure and summary.status != "stopped":
+            msg += f": [{summary.failure['code']}] {summary.failure['message']}"
+        if summary.status in ("stopped", "safety_stop", "aborted"):
+            msg += f"; resume with: aimm run {task_path} --resume"
+        print(f"aimm: error: {msg}", file=sys.stderr)
+    return code
+
+
+def run(args) -> int:
+    if args.resume and args.dry_run:
+        raise AimmError("--resume and --dry-run cannot be combined")
+    return run_task(args.task, args)

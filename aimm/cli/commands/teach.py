@@ -1,0 +1,88 @@
+"""``aimm teach SKILL --as NAME``: teach a skill instance by hand-guiding and save it.
+
+The arm goes into hand-guiding; the operator places it and confirms each pose (on the sim cell:
+jog keys in the terminal). The record is saved atomically in the taught folder; an existing
+instance is only replaced with --overwrite, and then its previous version is kept.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from aimm.cli import add_json_flag, emit_json
+from aimm.errors import AimmError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("teach", help="teach a skill instance (hand-guiding) and save it",
+                       description="Teach SKILL and save the result as taught instance NAME.")
+    p.add_argument("skill", help="skill name (see aimm skills)")
+    p.add_argument("--as", dest="name", required=True, metavar="NAME",
+                   help="name of the taught instance (taught/NAME.yaml)")
+    p.add_argument("--cell", metavar="CELL", help="cell YAML (default: the simulated cell)")
+    p.add_argument("--seed", type=int, help="sim seed")
+    p.add_argument("--frame", default="base",
+                   help="express taught poses in this calibrated frame (default: base)")
+    p.add_argument("--taught", metavar="DIR", help="taught folder (default $AIMM_TAUGHT or "
+                                                   "./taught)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing instance (its previous version is kept)")
+    p.add_argument("--operator-script", metavar="FILE", help="scripted operator answers")
+    p.add_argument("--who", help="who taught it (default $AIMM_OPERATOR or the login name)")
+    p.add_argument("--note", default="", help="free text stored with the record")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import os
+
+    from aimm.cli.commands.run import make_operator
+    from aimm.taught import TaughtRecord, TaughtStore
+    from primitives.cell import load_cell
+    from skills import registry
+    from skills.context import SkillContext
+    from skills.failures import Category, SkillFailure
+
+    cls = registry.get(args.skill)
+    store = TaughtStore(args.taught or os.environ.get("AIMM_TAUGHT", "taught"))
+    store.check_name(args.name)
+    if store.exists(args.name) and not args.overwrite:
+        # refuse before the operator spends time teaching
+        old = store.load(args.name) if store.exists(args.name) else None
+        raise AimmError(f"taught instance '{args.name}' already exists at {store.path(args.name)}"
+                        f" (skill {old.skill}, version {old.version}); pass --overwrite to "
+                        "replace it (the old version is kept in .history)")
+    out = sys.stderr if args.json else sys.stdout
+    operator = make_operator(args)
+    cell = load_cell(args.cell, seed=args.seed, operator=operator)
+    try:
+        ctx = SkillContext(cell, taught=store)
+        ctx.options["frame"] = args.frame
+        ctx.prepare()
+        print(f"teaching '{cls.name}' as '{args.name}' on cell '{cell.name}'"
+              + (f" (poses in frame '{args.frame}')" if args.frame != "base" else ""),
+              file=out, flush=True)
+        skill = cls()
+        try:
+            params = skill.run_teach(ctx)
+        except SkillFailure as f:
+            if f.category is Category.CANCELLED:
+                raise AimmError(f"teaching cancelled; nothing saved ({f.message})") from None
+            raise AimmError(f"teaching failed [{f.code}]: {f.message}; nothing saved") from None
+        data = params.model_dump()
+        rec = TaughtRecord(skill=cls.name, schema_version=cls.schema_version, params=data,
+                           cell=cell.name, frame=str(data.get("frame", args.frame)),
+                           who=args.who, note=args.note)
+        info = store.save(args.name, rec, overwrite=args.overwrite)
+    finally:
+        cell.close()
+    if args.json:
+        emit_json({"name": args.name, "skill": cls.name, "path": str(info["path"]),
+                   "version": info["version"], "previous": info["previous"], "params": data})
+    else:
+        msg = f"saved {info['path']} (version {info['version']})"
+        if info["previous"]:
+            msg += f"; previous version kept at {info['previous']}"
+        print(msg)
+    return 0

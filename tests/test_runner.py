@@ -1,0 +1,258 @@
+"""Task runner on the fake devices: on_failure paths, dry-run, until-loops, pause, safe stop and
+resume, JSONL log."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+from pathlib import Path
+
+import pytest
+
+from aimm.taught import TaughtRecord, TaughtStore
+from skills import registry
+from skills.base import Skill, SkillResult
+from skills.context import SkillContext
+from skills.testing import AnswerOperator, fake_cell
+from tasks.loader import load_task
+from tasks.runlog import read_log
+from tasks.runner import Runner
+
+DOWN = [3.14159265, 0.0, 0.0]
+
+
+@pytest.fixture()
+def folder(tmp_path: Path) -> Path:
+    store = TaughtStore(tmp_path / "taught")
+    store.save("home", TaughtRecord("move_to", 1, {"pose": [0.3, -0.1, 0.3, *DOWN]}))
+    store.save("far", TaughtRecord("move_to", 1, {"pose": [1.6, 0.0, 0.3, *DOWN]}))
+    store.save("pick_a", TaughtRecord("pick", 1, {"pose": [0.4, -0.3, 0.05, *DOWN]}))
+    store.save("place_a", TaughtRecord("place", 1, {"pose": [0.4, 0.3, 0.05, *DOWN]}))
+    return tmp_path
+
+
+def write_task(folder: Path, body: str, name: str = "t") -> Path:
+    p = folder / f"{name}.yaml"
+    p.write_text(f"task: {name}\ntaught: taught\n" + body)
+    return p
+
+
+def run(folder: Path, path: Path, cell=None, **kw):
+    cell = cell or fake_cell()
+    ctx = SkillContext(cell, taught=TaughtStore(folder / "taught"))
+    task = load_task(path)
+    r = Runner(task, ctx, log_dir=folder / "runs", quiet=True, **kw)
+    return r.run(), cell, r
+
+
+def events(summary) -> list[dict]:
+    return read_log(summary.log)
+
+
+PICK_PLACE = """steps:
+  - {skill: move_to, use: home}
+  - {id: pick, skill: pick, use: pick_a, on_failure: ONFAIL}
+  - {skill: place, use: place_a, on_failure: skip}
+"""
+
+
+def flaky(fails: int):
+    n = {"calls": 0}
+
+    def present() -> bool:
+        n["calls"] += 1
+        return n["calls"] > fails
+
+    return present
+
+
+def test_retry_then_success_and_jsonl_log(folder: Path) -> None:
+    p = write_task(folder, PICK_PLACE.replace("ONFAIL", "{retry: 2, wait: 0.01}"))
+    cell = fake_cell(part_present=flaky(2))
+    s, cell, _ = run(folder, p, cell)
+    assert s.status == "completed"
+    st = s.steps["pick"]
+    assert (st.runs, st.ok, st.retries, st.first_pass) == (1, 1, 2, 0)
+    assert st.codes["pick.no_object"] == 2 and cell.gripper.grasps == 3
+    ev = events(s)
+    kinds = [e["event"] for e in ev]
+    assert kinds[0] == "run_start" and kinds[-1] == "run_end"
+    ends = [e for e in ev if e["event"] == "step_end"]
+    assert [e["outcome"] for e in ends] == ["ok", "ok", "ok"]
+    assert ends[1]["attempts"] == 3 and ends[1]["wall_s"] >= 0.02  # two 10 ms waits
+    assert sum(e["event"] == "attempt_failed" for e in ev) == 2
+
+
+def test_retries_exhausted_then_skip_or_abort(folder: Path) -> None:
+    p = write_task(folder, PICK_PLACE.replace("ONFAIL", "{retry: 1, then: skip}"))
+    s, cell, _ = run(folder, p, fake_cell(part_present=False))
+    # pick skipped; place then fails its pre-condition (nothing held) and is skipped too
+    assert s.status == "completed"
+    assert s.steps["pick"].skipped == 1 and s.steps["place_a"].skipped == 1
+    assert s.steps["place_a"].codes["place.nothing_held"] == 1
+    p = write_task(folder, PICK_PLACE.replace("ONFAIL", "{retry: 1, then: abort}"), "t2")
+    s, cell, _ = run(folder, p, fake_cell(part_present=False))
+    assert s.status == "aborted" and s.stopped_at == "pick"
+    assert s.failure["code"] == "pick.no_object" and s.failure["recovery"]
+    assert s.steps["place_a"].runs == 0  # nothing after the abort
+
+
+def test_call_operator_retry_skip_abort(folder: Path) -> None:
+    p = write_task(folder, PICK_PLACE.replace("ONFAIL", "call_operator"))
+    op = AnswerOperator(["retry", "retry"])
+    s, cell, _ = run(folder, p, fake_cell(part_present=flaky(2), operator=op))
+    assert s.status == "completed" and s.steps["pick"].retries == 2
+    assert "pick.no_object" in op.prompts[0] and "What to do" in op.prompts[0]
+    op = AnswerOperator(["abort"])
+    s, _, _ = run(folder, p, fake_cell(part_present=False, operator=op))
+    assert s.status == "aborted"
+    # no operator configured: call_operator aborts rather than hanging
+    s, _, _ = run(folder, p, fake_cell(part_present=False))
+    assert s.status == "aborted"
+
+
+def test_call_operator_reteach_saves_new_version(folder: Path) -> None:
+    p = write_task(folder, "steps:\n  - {id: go, skill: move_to, use: far, "
+                           "on_failure: call_operator}\n")
+
+    class Op(AnswerOperator):
+        def guide(self, arm, prompt, free_axes=None):
+            arm.start_hand_guiding()
+            arm.jog(dz=-0.1)
+            arm.stop_hand_guiding()
+            return True
+
+    s, cell, _ = run(folder, p, fake_cell(operator=Op(["reteach"])))
+    assert s.status == "completed"
+    store = TaughtStore(folder / "taught")
+    new = store.load("far")
+    assert new.version == 2 and store.versions("far") == [1]
+    assert new.params["pose"][2] == pytest.approx(0.3) and new.params["pose"][0] == 0.4
+    assert store.load("far@1").params["pose"][0] == 1.6  # old version kept
+    assert any(e["event"] == "retaught" for e in events(s))
+
+
+def test_dry_run_finds_unreachable_pose_without_moving(folder: Path) -> None:
+    p = write_task(folder, "steps:\n  - {skill: move_to, use: home}\n"
+                           "  - {skill: pick, use: pick_a}\n  - {skill: place, use: place_a}\n"
+                           "  - {skill: move_to, use: far}\n")
+    s, cell, _ = run(folder, p, dry_run=True)
+    assert s.status == "dry_run_failed"
+    assert [q["code"] for q in s.problems] == ["arm.unreachable"]  # place ok: pick predicted
+    assert s.problems[0]["line"] == 7 and s.problems[0]["step"] == "far"
+    assert cell.arm.motion_log == [] and cell.gripper.grasps == 0
+    # and a real run refuses the unreachable step before the arm moves toward it
+    p2 = write_task(folder, "steps:\n  - {skill: move_to, use: far}\n", "t2")
+    s, cell, _ = run(folder, p2)
+    assert s.status == "aborted" and s.failure["category"] == "precondition"
+    assert cell.arm.motion_log == []
+
+
+def test_repeat_and_until(folder: Path) -> None:
+    # three parts, then none: loop until the pick fails (it is skipped), max 10
+    counter = {"n": 0}
+
+    def present() -> bool:
+        counter["n"] += 1
+        return counter["n"] <= 3
+
+    p = write_task(folder, "steps:\n  - id: cycle\n    repeat: {until: {step_failed: pick}, "
+                           "max: 10}\n    steps:\n"
+                           "      - {id: pick, skill: pick, use: pick_a, on_failure: skip}\n"
+                           "      - {skill: place, use: place_a, on_failure: skip}\n"
+                           "  - {id: twice, repeat: 2, steps: [{skill: move_to, use: home}]}\n")
+    s, cell, _ = run(folder, p, fake_cell(part_present=present))
+    assert s.status == "completed"
+    assert s.steps["pick"].ok == 3 and s.steps["pick"].skipped == 1
+    assert s.steps["home"].runs == 2
+    assert len(s.cycles) == 4 + 2  # top-level block iterations are cycles
+    assert any(e["event"] == "until_met" for e in events(s))
+
+
+class _Interrupt(Skill):
+    """Sends SIGINT to this process mid-execution, then keeps checking like a long skill."""
+
+    name = "test_interrupt"
+    fired = False
+
+    def execute(self, ctx, params) -> SkillResult:
+        if not _Interrupt.fired:
+            _Interrupt.fired = True
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(200):
+                ctx.check_cancel()
+                ctx.sleep(0.005)
+        return SkillResult()
+
+
+def test_sigint_stops_safely_and_resume_continues(folder: Path) -> None:
+    registry.register(_Interrupt)
+    try:
+        p = write_task(folder, "steps:\n  - {skill: move_to, use: home}\n"
+                               "  - {id: long, skill: test_interrupt}\n"
+                               "  - {skill: pick, use: pick_a}\n")
+        cell = fake_cell()
+        s, cell, _ = run(folder, p, cell)
+        assert s.status == "stopped" and s.stopped_at == "long"
+        assert cell.arm.stops >= 1  # the arm was told to stop at once
+        assert s.steps["pick_a"].runs == 0
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+        s2, cell2, _ = run(folder, p, cell, resume=True)
+        assert s2.status == "completed"
+        assert s2.steps["home"].runs == 0  # before the stop: not re-run
+        assert s2.steps["long"].ok == 1 and s2.steps["pick_a"].ok == 1
+        start = events(s2)[0]
+        assert start["resume_step"] == "long" and start["resumed_from"].endswith(".jsonl")
+        with pytest.raises(Exception, match="completed"):
+            run(folder, p, cell, resume=True)
+    finally:
+        registry.unregister("test_interrupt")
+        _Interrupt.fired = False
+
+
+def test_resume_refuses_changed_task(folder: Path) -> None:
+    from aimm.errors import AimmError
+
+    p = write_task(folder, "steps:\n  - {skill: move_to, use: far}\n")
+    s, _, _ = run(folder, p)
+    assert s.status == "aborted"
+    p.write_text(p.read_text().replace("far", "home"))
+    with pytest.raises(AimmError, match="changed"):
+        run(folder, p, resume=True)
+
+
+def test_pause_and_resume_via_control_file(folder: Path) -> None:
+    p = write_task(folder, "steps:\n  - {skill: move_to, use: home}\n"
+                           "  - {skill: wait, with: {seconds: 0.3}}\n"
+                           "  - {skill: move_to, use: home, id: again}\n")
+    ctrl = folder / "runs" / "t.control"
+
+    def drive() -> None:
+        import time
+
+        time.sleep(0.1)
+        ctrl.write_text("pause\n")
+        time.sleep(0.5)
+        ctrl.write_text("resume\n")
+        os.utime(ctrl, (time.time() + 1, time.time() + 1))  # mtime must change
+
+    th = threading.Thread(target=drive)
+    th.start()
+    s, _, _ = run(folder, p)
+    th.join()
+    ev = [e["event"] for e in events(s)]
+    assert s.status == "completed"
+    assert "pause" in ev and "resume" in ev and ev.index("pause") < ev.index("resume")
+    assert s.duration_s >= 0.6
+
+
+def test_summary_json_has_production_figures(folder: Path) -> None:
+    p = write_task(folder, PICK_PLACE.replace("ONFAIL", "{retry: 1}"))
+    s, _, _ = run(folder, p, fake_cell(part_present=flaky(1)))
+    d = s.to_dict()
+    json.dumps(d)
+    assert d["successes"] == 3 and d["failures"] == 0 and d["cycles"] == 1
+    pick = next(x for x in d["steps"] if x["id"] == "pick")
+    assert pick["first_pass_yield"] == 0.0 and pick["failure_codes"] == {"pick.no_object": 1}
