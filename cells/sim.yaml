@@ -72,6 +72,33 @@ devices:
     sigma_xy: 0.01
     sigma_yaw: 0.01
 
+  # sensors: pose = TRUE mount pose (sim truth); calibrated_pose = what the software believes
+  # (a few mm / mrad off, as after assembly: the calibrations of issues 4-6 find the difference)
+  rgbd:
+    kind: rgbd
+    backend: sim
+    mount: base                        # on the platform mast, looking at the station
+    pose: [-0.35, -0.2, 0.55, -1.4375, 1.54732, -1.04864]
+    calibrated_pose: [-0.346, -0.203, 0.552, -1.43382, 1.54371, -1.047]
+  zoom:
+    kind: zoom_camera
+    backend: sim
+    mount: tool                        # beside the gripper, optical axis along the flange z
+    pose: [0.0, -0.075, 0.03, 0, 0, 0]
+    calibrated_pose: [0.0015, -0.074, 0.029, 0.004, -0.003, 0.002]
+  laser:
+    kind: laser3d
+    backend: sim
+    mount: base                        # rotating line scanner on the platform (seed 000)
+    pose: [-0.3, 0.25, 0.45, 0.04714, 0.32116, -0.2889]
+    calibrated_pose: [-0.305, 0.254, 0.453, 0.04196, 0.32363, -0.28467]
+  profiler:
+    kind: profiler
+    backend: sim
+    mount: tool                        # laser plane y = 0, range along the flange z (seed 002)
+    pose: [0.0012, 0.0742, 0.0415, 0.006, 0.004, -0.008]
+    calibrated_pose: [0.0, 0.075, 0.04, 0, 0, 0]   # CAD nominal; TCP calibration finds the rest
+
 services:
   vision: {host: 127.0.0.1, port: 5555, token_env: AIMM_VISION_TOKEN}
 

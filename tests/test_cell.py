@@ -163,3 +163,47 @@ def test_unknown_device_name_and_context_manager(tmp_path):
         assert cell.device("arm") is cell.arm
         T = cell.world.T_base_obj("block")
         np.testing.assert_allclose(T, invert(cell.world.T_world_base()) @ cell.world.T_world_obj("block"))
+
+
+def test_demo_cell_work_poses_are_reachable():
+    """Every place the demo works at can be reached with the gripper TCP, by straight lines."""
+    from aimm.geometry.transforms import make_T, rot_x, rot_y, rot_z
+
+    cell = load_cell(seed=0)
+    w, arm = cell.world, cell.arm
+    Tbw = invert(w.T_world_base())
+    down = rot_x(np.pi)
+    poses = []
+    for cap in w.scene.with_tag("rotor_cap"):
+        p = cap.T_world_obj[:3, 3]
+        for yaw in (-1.0, 0.0, 1.0):
+            poses.append((make_T(down @ rot_z(yaw), p), make_T(down @ rot_z(yaw), p + [0, 0, 0.1])))
+    tray = w.T_world_obj("tray")[:3, 3]
+    for dx in (-0.06, 0.0, 0.06):
+        p = tray + [dx, 0, 0.0085]
+        poses.append((make_T(down, p), make_T(down, p + [0, 0, 0.1])))
+    # push switch: tool axis into the panel, approach from 5 cm
+    b = w.object("button_a")
+    n = b.T_world_obj[:3, 2]
+    top = b.T_world_obj[:3, 3] + n * b.height / 2
+    R_push = np.c_[np.cross(-n, [0, 0, 1.0]), [0, 0, 1.0], -n]
+    R_push = np.c_[np.cross(R_push[:, 1], R_push[:, 2]), R_push[:, 1], R_push[:, 2]]
+    poses.append((make_T(R_push, top - 0.004 * n), make_T(R_push, top + 0.05 * n)))
+    # workpiece top corners (path teaching) and the calibration sphere from tilted views
+    wp = w.object("workpiece")
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            c = (wp.T_world_obj @ np.r_[sx * 0.1, sy * 0.06, 0.025, 1.0])[:3]
+            poses.append((make_T(down, c), make_T(down, c + [0, 0, 0.08])))
+    s = w.T_world_obj("cal_sphere")[:3, 3]
+    for tilt in (0.0, 0.35):
+        for az in np.linspace(0, 2 * np.pi, 6, endpoint=False):
+            R = rot_z(az) @ rot_y(tilt) @ down
+            poses.append((make_T(R, s - R[:, 2] * 0.05), make_T(R, s - R[:, 2] * 0.15)))
+    home = arm.joints()
+    for at, above in poses:
+        arm.move_joints(home)
+        arm.move_joints(arm.inverse_kinematics(Tbw @ above))
+        arm.move_linear(Tbw @ at)
+        arm.move_linear(Tbw @ above)
+    assert len(arm.motion_log) == 4 * len(poses)
