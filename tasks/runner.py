@@ -137,9 +137,14 @@ class Runner:
     def run(self) -> RunSummary:
         resume_info = self._resume_info() if self.resume else None
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"-{os.getpid()}"
+        now = time.time()
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(now)) + f".{int(now * 1000) % 1000:03d}"
         kind = "dryrun" if self.dry_run else "run"
-        log_path = self.log_dir / f"{self.task.name}-{stamp}.{kind}.jsonl"
+        log_path = self.log_dir / f"{self.task.name}-{stamp}-{os.getpid()}.{kind}.jsonl"
+        n = 2
+        while log_path.exists():  # never append to another run's log
+            log_path = self.log_dir / f"{self.task.name}-{stamp}-{os.getpid()}-{n}.{kind}.jsonl"
+            n += 1
         self.log = RunLog(log_path)
         self.summary.log = str(log_path)
         if not self.dry_run:
