@@ -171,6 +171,26 @@ class VisionServer:
                 c.close()
             await self._server.wait_closed()
 
+    def run(self, ready: Callable[[], None] | None = None) -> None:
+        """Serve in the calling thread until ``stop()``/SIGINT (the CLI's entry point)."""
+
+        def on_ready() -> None:
+            self._ready.set()
+            if ready:
+                ready()
+
+        try:
+            asyncio.run(self.serve(ready=on_ready))
+        finally:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            close = getattr(self.jobs, "close", None)
+            if close:
+                close()
+
+    def stop_from_signal(self) -> None:
+        if self._loop is not None and self._stop_event is not None:
+            self._loop.call_soon_threadsafe(self._stop_event.set)
+
     def serve_forever(self) -> None:
         try:
             asyncio.run(self.serve(ready=self._ready.set))
