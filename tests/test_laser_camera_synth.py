@@ -118,20 +118,23 @@ def _pixel_rays(cam: CameraIntrinsics, ss: int) -> np.ndarray:
 def render_board_image(cam: CameraIntrinsics, board: BoardSpec, T_camera_board: np.ndarray,
                        rng: np.random.Generator, ss: int = 3) -> np.ndarray:
     """BGR uint8 image of the board over a textured grey background."""
-    rays = _pixel_rays(cam, ss)
+    yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+    img = 95 + 25 * np.sin(xx / 37.0) * np.cos(yy / 53.0) + 15 * np.sin((xx + 2 * yy) / 11.0)
+    # Ray-trace (supersampled) only the pixels around the board's projected outline.
+    px = cam.project(transform_points(T_camera_board, board.outer_corners()))
+    u0, v0 = np.maximum(np.floor(px.min(axis=0)).astype(int) - 3, 0)
+    u1, v1 = np.minimum(np.ceil(px.max(axis=0)).astype(int) + 4, [cam.width, cam.height])
+    rays = _pixel_rays(cam, ss)[v0 * ss:v1 * ss, u0 * ss:u1 * ss]
     R, t = T_camera_board[:3, :3], T_camera_board[:3, 3]
     n = R[:, 2]
-    denom = rays @ n
     with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (n @ t) / denom
-    P = rays * lam[..., None]
-    B = (P - t) @ R  # board coordinates
+        lam = (n @ t) / (rays @ n)
+    B = (rays * lam[..., None] - t) @ R  # board coordinates
     u, v = B[..., 0], B[..., 1]
     on = inside_board(board, u, v) & (lam > 0)
-    yy, xx = np.mgrid[0:cam.height * ss, 0:cam.width * ss]
-    bg = 95 + 25 * np.sin(xx / (37.0 * ss)) * np.cos(yy / (53.0 * ss)) + 15 * np.sin((xx + 2 * yy) / (11.0 * ss))
-    img = np.where(on, np.where(is_black(board, u, v), 28.0, 225.0), bg)
-    img = img.reshape(cam.height, ss, cam.width, ss).mean(axis=(1, 3))
+    sub = np.repeat(np.repeat(img[v0:v1, u0:u1], ss, axis=0), ss, axis=1)
+    sub = np.where(on, np.where(is_black(board, u, v), 28.0, 225.0), sub)
+    img[v0:v1, u0:u1] = sub.reshape(v1 - v0, ss, u1 - u0, ss).mean(axis=(1, 3))
     yy, xx = np.mgrid[0:cam.height, 0:cam.width]
     r2 = ((xx - cam.cx) ** 2 + (yy - cam.cy) ** 2) / (cam.width / 2) ** 2
     img = img * (1.0 - 0.25 * r2)  # vignetting
