@@ -157,9 +157,10 @@ def save_scan(ctx: Any, fused: FusedScan) -> str | None:
 
 def run_teach_page(ctx: Any, fused: FusedScan, on_params: Callable[[FusedPathParams, str, bool], dict],
                    *, name: str = "", port: int = 0, scan_file: str | None = None,
-                   on_url: Callable[[str], None] | None = None, timeout: float | None = None
-                   ) -> tuple[FusedPathParams, dict]:
-    """Serve the teaching page until the operator saves; returns (params, on_params result)."""
+                   on_url: Callable[[str], None] | None = None, timeout: float | None = None,
+                   keep_serving: bool = False) -> tuple[FusedPathParams, dict]:
+    """Serve the teaching page until the operator saves (or, with ``keep_serving``, until
+    Ctrl-C / cancel after at least one save); returns (last params, last on_params result)."""
     from aimm.teach_ui import TeachServer
 
     frame = str(getattr(ctx, "options", {}).get("frame", "base"))
@@ -184,11 +185,18 @@ def run_teach_page(ctx: Any, fused: FusedScan, on_params: Callable[[FusedPathPar
         else:
             ctx.log.info(msg)
         waited = 0.0
-        while srv.wait_saved(0.2) is None:
-            ctx.check_cancel()
-            waited += 0.2
-            if timeout is not None and waited >= timeout:
-                raise cancelled("no path was saved on the teaching page in time", code="teach.timeout")
+        try:
+            while srv.wait_saved(0.2) is None or keep_serving:
+                if keep_serving:
+                    srv._saved_event.clear()
+                ctx.check_cancel()
+                waited += 0.2
+                if timeout is not None and waited >= timeout and "params" not in box:
+                    raise cancelled("no path was saved on the teaching page in time",
+                                    code="teach.timeout")
+        except KeyboardInterrupt:
+            if "params" not in box:
+                raise
         return box["params"], srv.saved or {}
 
 
@@ -319,3 +327,19 @@ def _near_zone(q: np.ndarray, zone: np.ndarray, mode: str, tol: float) -> bool:
     t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
     d = np.linalg.norm(a + t[:, None] * ab - q, axis=1)
     return bool(d.min() <= tol)
+
+
+def store_saver(store: Any, *, cell: str | None = None, who: str | None = None, note: str = ""
+                ) -> Callable[[FusedPathParams, str, bool], dict]:
+    """An ``on_params`` for ``run_teach_page`` that writes each saved path through the taught store."""
+    from aimm.taught import TaughtRecord
+
+    def save(params: FusedPathParams, name: str, overwrite: bool) -> dict:
+        rec = TaughtRecord(skill=FusedPath.name, schema_version=FusedPath.schema_version,
+                           params=params.model_dump(), cell=cell, frame=params.frame, who=who,
+                           note=note)
+        info = store.save(name, rec, overwrite=overwrite)
+        return {"path": str(info["path"]), "version": info["version"],
+                "previous": str(info["previous"]) if info["previous"] else None}
+
+    return save
