@@ -191,3 +191,16 @@ def test_tool_contacts_are_logged_per_motion():
     arm.move_linear(make_T(DOWN, [0.4, 0.0, 0.02]))  # tool tip ends 2 cm into the post
     assert world.contact_log and world.contact_log[-1].object == "post"
     assert world.contact_log[-1].motion == len(arm.motion_log) - 1
+
+
+def test_body_clearance_sees_links_hitting_an_obstacle():
+    from primitives.sim.scene import Box
+
+    arm, world = make_arm(0.0)
+    d0, _ = arm.body_clearance(ignore=("floor",))
+    assert d0 == np.inf or d0 > 0.1
+    pts, rad = arm.body_points()
+    elbow = pts[len(pts) // 3]
+    world.scene.add(Box("beam", make_T(t=elbow), size=(0.05, 0.05, 0.05)))
+    d, name = arm.body_clearance(ignore=("floor",))
+    assert name == "beam" and d < 0

@@ -13,6 +13,7 @@ frame ``getActualTCPPose`` reports in) and the last frame is the tool flange (z 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -75,9 +76,12 @@ UR3E = URParams("UR3e", d1=0.15185, a2=-0.24355, a3=-0.2132, d4=0.13105, d5=0.08
 MODELS = {"ur5e": UR5E, "ur10e": UR10E, "ur3e": UR3E}
 
 
+_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
+
+
 def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
-    ct, st = np.cos(theta), np.sin(theta)
-    ca, sa = np.cos(alpha), np.sin(alpha)
+    ct, st = math.cos(theta), math.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
     return np.array([[ct, -st * ca, st * sa, a * ct],
                      [st, ct * ca, -ct * sa, a * st],
                      [0.0, sa, ca, d],
@@ -86,12 +90,13 @@ def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
 
 def fk_all(q: np.ndarray, params: URParams = UR5E) -> list[np.ndarray]:
     """``T_base_link_i`` for i = 1..6 (the last is the flange)."""
-    q = np.asarray(q, dtype=float).reshape(6)
-    a, d, al = params.a, params.d, params.alpha
-    T = np.eye(4)
-    out = []
-    for i in range(6):
-        T = T @ _dh(q[i], d[i], a[i], al[i])
+    q = np.asarray(q, dtype=float).reshape(6).tolist()
+    a = (0.0, params.a2, params.a3, 0.0, 0.0, 0.0)
+    d = (params.d1, 0.0, 0.0, params.d4, params.d5, params.d6)
+    T = _dh(q[0], d[0], a[0], _ALPHA[0])
+    out = [T]
+    for i in range(1, 6):
+        T = T @ _dh(q[i], d[i], a[i], _ALPHA[i])
         out.append(T)
     return out
 
@@ -110,7 +115,7 @@ def _inv(T: np.ndarray) -> np.ndarray:
 
 def _wrap(a: float) -> float:
     """Angle to (-pi, pi]."""
-    return float(-((-a + np.pi) % TWO_PI - np.pi))
+    return -((-float(a) + math.pi) % TWO_PI - math.pi)
 
 
 @dataclass
@@ -130,65 +135,66 @@ def ik_analytic(T_base_flange: np.ndarray, params: URParams = UR5E, q6_default: 
     to ``q6_default`` (callers pass the current q6 so the wrist does not spin).
     """
     T = np.asarray(T_base_flange, dtype=float)
-    p = T[:3, 3]
+    p = T[:3, 3].tolist()
     d1, a2, a3, d4, d5, d6 = params.d1, params.a2, params.a3, params.d4, params.d5, params.d6
     singular: list[str] = []
     Ti = _inv(T)
+    Xi, Yi = Ti[:3, 0].tolist(), Ti[:3, 1].tolist()
 
     # wrist centre (origin of frame 5) = flange - d6 * z_flange
-    p05 = p - d6 * T[:3, 2]
-    r = float(np.hypot(p05[0], p05[1]))
+    p05 = (T[:3, 3] - d6 * T[:3, 2]).tolist()
+    r = float(math.hypot(p05[0], p05[1]))
     if r < abs(d4) - 1e-12:
         return IKResult([], f"wrist centre {r:.3f} m from the base axis, closer than the shoulder "
                             f"offset {abs(d4):.4f} m (shoulder singularity region)")
     if r - abs(d4) < 1e-6:
         singular.append("shoulder")
-    psi = np.arctan2(p05[1], p05[0])
-    phi = np.arccos(np.clip(d4 / r, -1.0, 1.0))
-    q1s = [psi + phi + np.pi / 2, psi - phi + np.pi / 2]
+    psi = math.atan2(p05[1], p05[0])
+    phi = math.acos(max(-1.0, min(1.0, d4 / r)))
+    q1s = [psi + phi + math.pi / 2, psi - phi + math.pi / 2]
 
     sols: list[np.ndarray] = []
     reach_fail = ""
     for q1 in q1s:
-        s1, c1 = np.sin(q1), np.cos(q1)
+        s1, c1 = math.sin(q1), math.cos(q1)
         c5 = (p[0] * s1 - p[1] * c1 - d4) / d6
         if abs(c5) > 1.0 + 1e-9:
             reach_fail = "wrist cannot orient the flange (|cos q5| > 1)"
             continue
-        c5 = float(np.clip(c5, -1.0, 1.0))
-        a5 = np.arccos(c5)
+        c5 = max(-1.0, min(1.0, float(c5)))
+        a5 = math.acos(c5)
         for q5 in (a5, -a5):
-            s5 = np.sin(q5)
+            s5 = math.sin(q5)
             if abs(s5) < 1e-7:
                 if "wrist" not in singular:
                     singular.append("wrist")
                 q6 = q6_default
             else:
                 # from T_flange_base = inv(T): its x and y columns
-                X = Ti[:3, 0]
-                Y = Ti[:3, 1]
-                q6 = np.arctan2((-X[1] * s1 + Y[1] * c1) / s5, (X[0] * s1 - Y[0] * c1) / s5)
-            T01 = _dh(q1, d1, 0.0, np.pi / 2)
-            T45 = _dh(q5, d5, 0.0, -np.pi / 2)
+                X = Xi
+                Y = Yi
+                q6 = math.atan2((-X[1] * s1 + Y[1] * c1) / s5, (X[0] * s1 - Y[0] * c1) / s5)
+            T01 = _dh(q1, d1, 0.0, math.pi / 2)
+            T45 = _dh(q5, d5, 0.0, -math.pi / 2)
             T56 = _dh(q6, d6, 0.0, 0.0)
             T14 = _inv(T01) @ T @ _inv(T45 @ T56)
-            px, py = T14[0, 3], T14[1, 3]
+            px, py = float(T14[0, 3]), float(T14[1, 3])
             c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
             if abs(c3) > 1.0 + 1e-9:
-                dist = float(np.hypot(px, py))
+                dist = float(math.hypot(px, py))
                 reach_fail = (f"out of reach: wrist is {dist:.3f} m from the shoulder, the arm "
                               f"reaches {abs(a2) + abs(a3):.3f} m" if c3 > 0 else
                               f"too close: wrist is {dist:.3f} m from the shoulder, the arm folds to "
                               f"{abs(abs(a2) - abs(a3)):.3f} m")
                 continue
-            c3 = float(np.clip(c3, -1.0, 1.0))
+            c3 = max(-1.0, min(1.0, float(c3)))
             if 1.0 - abs(c3) < 1e-9 and "elbow" not in singular:
                 singular.append("elbow")
-            a3ang = np.arccos(c3)
+            a3ang = math.acos(c3)
             for q3 in (a3ang, -a3ang):
-                s3 = np.sin(q3)
-                q2 = np.arctan2(py, px) - np.arctan2(a3 * s3, a2 + a3 * c3)
-                q234 = np.arctan2(T14[1, 0], T14[0, 0])
+                s3 = math.sin(q3)
+                q2 = math.atan2(py, px) - math.atan2(a3 * s3, a2 + a3 * c3)
+                q234 = math.atan2(float(T14[1, 0]), float(T14[0, 0]))
                 q4 = q234 - q2 - q3
                 q = np.array([_wrap(v) for v in (q1, q2, q3, q4, q5, q6)])
                 sols.append(q)
@@ -198,7 +204,7 @@ def ik_analytic(T_base_flange: np.ndarray, params: URParams = UR5E, q6_default: 
     good = []
     for q in sols:
         Tq = fk(q, params)
-        if np.linalg.norm(Tq[:3, 3] - p) < tol and np.linalg.norm(Tq[:3, :3] - T[:3, :3]) < 1e-5:
+        if np.linalg.norm(Tq[:3, 3] - T[:3, 3]) < tol and np.linalg.norm(Tq[:3, :3] - T[:3, :3]) < 1e-5:
             if not any(float(np.max(np.abs(q - g))) < 1e-9 for g in good):
                 good.append(q)
     if not good and not reach_fail:
@@ -286,11 +292,15 @@ def ik_nearest(T_base_flange: np.ndarray, q_near: np.ndarray, params: URParams =
     # fast path: rank the unverified candidates, verify only the chosen one by FK
     res = ik_analytic(T, params, q6_default=float(q_near[5]), verify=False)
     ranked = []
-    for q in res.solutions:
-        v = _nearest_turn(q, q_near, params)
-        if v is not None:
-            ranked.append((_joint_distance(v, q_near), v))
-    ranked.sort(key=lambda x: x[0])
+    if res.solutions:
+        S = np.array(res.solutions)
+        V = S + TWO_PI * np.round((q_near - S) / TWO_PI)
+        inside = np.all((V >= params.q_min - 1e-9) & (V <= params.q_max + 1e-9), axis=1)
+        for i in range(len(S)):
+            v = V[i] if inside[i] else _nearest_turn(S[i], q_near, params)
+            if v is not None:
+                ranked.append((_joint_distance(v, q_near), v))
+        ranked.sort(key=lambda x: x[0])
     for _, v in ranked:
         Tq = fk(v, params)
         if np.linalg.norm(Tq[:3, 3] - T[:3, 3]) < 1e-6 and np.linalg.norm(Tq[:3, :3] - T[:3, :3]) < 1e-5:

@@ -110,6 +110,36 @@ class SimArm(Arm):
         """TRUE ``T_base_tool`` of the physical tool centre."""
         return self.true_flange_pose() @ self.true_tool
 
+    def body_points(self, q: np.ndarray | None = None, spacing: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+        """Sample points along the arm's links in the world and the link radius at each (m).
+
+        A coarse capsule model of the UR5e (upper arm / forearm ~ 0.045-0.06 m radius, wrist
+        0.045 m) for clearance checks; the tool itself is checked by the tool path.
+        """
+        q = self.q if q is None else np.asarray(q, dtype=float)
+        Twb = self.world.T_world_base()
+        Ts = [np.eye(4)] + urk.fk_all(q, self.params)
+        origins = [(Twb @ T)[:3, 3] for T in Ts]
+        # shoulder offset: frame 1 origin lies on the base axis; the upper arm starts d4-ish aside
+        segs = [(origins[1], origins[2], 0.06), (origins[2], origins[3], 0.05),
+                (origins[3], origins[4], 0.045), (origins[4], origins[5], 0.045),
+                (origins[5], origins[6], 0.045)]
+        pts, rad = [], []
+        for a, b, r in segs:
+            n = max(2, int(np.ceil(np.linalg.norm(b - a) / spacing)) + 1)
+            t = np.linspace(0.0, 1.0, n)[:, None]
+            pts.append(a + t * (b - a))
+            rad.append(np.full(n, r))
+        return np.vstack(pts), np.concatenate(rad)
+
+    def body_clearance(self, q: np.ndarray | None = None, ignore: tuple[str, ...] = ()) -> tuple[float, str | None]:
+        """Smallest distance (m, negative = penetrating) of the link capsules to any scene object."""
+        pts, rad = self.body_points(q)
+        d, names = self.world.signed_distances(pts, ignore=ignore)
+        d = d - rad
+        i = int(np.argmin(d))
+        return float(d[i]), names[i]
+
     # ------------------------------------------------------------------ Arm interface
 
     def pose(self) -> np.ndarray:
@@ -366,6 +396,9 @@ class SimArm(Arm):
             try:
                 t_start = time.monotonic()
                 while (el := time.monotonic() - t_start) < duration:
+                    # show the arm moving (viewers, sensors) while the motion runs
+                    self.q = qs[min(len(qs) - 1, int(len(qs) * el / duration))].copy()
+                    self.world.update_held()
                     if self._stop_flag.wait(min(0.02, duration - el)):
                         frac = (time.monotonic() - t_start) / duration
                         qs = qs[: max(1, int(len(qs) * frac))]
