@@ -163,3 +163,18 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
             pass
 
     return RTDEClasses(Control, Receive, IO)
+
+
+ROBOTS: dict[str, FakeRobot] = {}
+
+
+def ur_double_factory(config, ctx):
+    """Cell-file factory for ``backend: ur-double``: the real URArm on a FakeRobot by host name."""
+    from primitives.ur.arm import URArm
+
+    host = str(config["host"])
+    robot = ROBOTS.setdefault(host, FakeRobot())
+    if "q_start" in config:
+        robot.q = np.asarray(config["q_start"], float)
+    tcp = T_from_ur(config["tcp"]) if "tcp" in config else None
+    return URArm(host, classes=make_classes(robot), watchdog_hz=20.0, tcp=tcp, retry_delay=0.0)

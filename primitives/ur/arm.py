@@ -262,10 +262,13 @@ class URArm(Arm):
 
     def describe(self) -> dict:
         st = self.status()
-        return {"name": self.name, "backend": "ur", "host": self.host,
-                "state": "ok" if st.ok else (st.message or "not ok"),
+        info = {"name": self.name, "backend": "ur", "host": self.host,
+                "state": "ok" if st.ok else "stopped" if st.connected else "disconnected",
                 "safety": safety.describe(st.safety_bits),
                 "joints": [round(float(v), 4) for v in self.joints()] if st.connected else None}
+        if not st.ok:
+            info["error"] = st.message or "not ready"
+        return info
 
     def close(self) -> None:
         self._stop_event.set()

@@ -1,0 +1,89 @@
+"""The demo's skills, unchanged, on a hardware cell: the UR backend on a ur_rtde test double and
+the Robotiq backend talking to the gripper emulator over a real serial stack (socat pty pair)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from aimm.cli import main
+from aimm.cli.commands.check_cell import check
+from primitives import backends
+from primitives.robotiq.emulator import GripperEmulator
+from tests import ur_rtde_double
+from tests.serial_pty import PtyPair
+
+REPO = Path(__file__).resolve().parent.parent
+TASK = REPO / "tasks" / "examples" / "pick_and_place.yaml"
+
+
+@pytest.fixture
+def hw_cell(tmp_path, monkeypatch):
+    monkeypatch.setitem(backends.BACKENDS, ("arm", "ur-double"), "tests.ur_rtde_double:ur_double_factory")
+    pty = PtyPair(tmp_path)
+    emu = GripperEmulator(pty.a, object_width=0.040).start()
+    host = f"robot-{tmp_path.name}"
+    cell = tmp_path / "hw.yaml"
+    cell.write_text(f"""\
+name: hw-double
+devices:
+  arm: {{kind: arm, backend: ur-double, host: {host}, q_start: [3.14159, -2.2, 2.2, -1.5708, -1.5708, 0.0],
+        tcp: [0, 0, 0.15, 0, 0, 0]}}
+  gripper: {{kind: gripper, backend: robotiq, port: {pty.b}, timeout: 0.2, retries: 1}}
+""")
+    robot = ur_rtde_double.ROBOTS.setdefault(host, ur_rtde_double.FakeRobot())
+    yield cell, robot, emu
+    ur_rtde_double.ROBOTS.pop(host, None)
+    emu.stop()
+    pty.close()
+
+
+def run_json(capsys, *argv) -> tuple[int, dict]:
+    code = main(list(argv))
+    out = capsys.readouterr().out
+    return code, json.loads(out[out.index("{"):])
+
+
+def test_check_cell_reports_every_device(hw_cell):
+    cell, _, _ = hw_cell
+    rows = {r["device"]: r for r in check(str(cell))}
+    assert rows["arm"]["ok"] and rows["arm"]["backend"] == "ur-double"
+    assert rows["gripper"]["ok"] and rows["gripper"]["details"]["model"] == "2F-85"
+
+
+def test_check_cell_names_a_missing_device(tmp_path, capsys):
+    cell = tmp_path / "bad.yaml"
+    cell.write_text(f"name: bad\ndevices:\n  gripper: {{kind: gripper, backend: robotiq, "
+                    f"port: {tmp_path / 'nope'}, timeout: 0.1, retries: 0}}\n")
+    assert main(["check-cell", str(cell), "--json"]) == 1
+    err = capsys.readouterr().err
+    assert "gripper" in err and "did not answer" in err
+
+
+def test_demo_task_runs_unchanged_on_ur_and_robotiq(hw_cell, capsys, tmp_path):
+    cell, robot, emu = hw_cell
+    code, summary = run_json(capsys, "run", str(TASK), "--cell", str(cell), "--json",
+                             "--log-dir", str(tmp_path / "runs"))
+    assert code == 0, summary
+    assert summary["status"] == "completed"
+    names = [c[0] for c in robot.motions]
+    assert names.count("moveL") >= 8 and "moveJ" in names
+    assert emu.requests > 10  # every grasp/open went over the serial line
+
+
+def test_protective_stop_mid_pick_ends_task_with_safety_message(hw_cell, capsys, tmp_path):
+    cell, robot, _ = hw_cell
+    # home, approach and descent go through; the stop hits the retreat with the cap in the gripper
+    robot.protective_stop_after = 3
+    code, summary = run_json(capsys, "run", str(TASK), "--cell", str(cell), "--json",
+                             "--log-dir", str(tmp_path / "runs"))
+    assert code != 0
+    assert summary["status"] == "safety_stop"
+    assert summary["failure"]["category"] == "safety"
+    assert "protective stop" in summary["failure"]["message"]
+    # the interrupted retreat is the last motion command: no retry, no further step
+    assert len(robot.motions) == 4 and robot.motions[-1][0] == "moveL"
+    assert summary["stopped_at"] == "cap1_pick"
+    assert not any(c[0] == "unlockProtectiveStop" for c in robot.calls)
