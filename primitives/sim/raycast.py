@@ -226,9 +226,13 @@ def dark_factor(grey: np.ndarray, threshold: float) -> np.ndarray:
 # -------------------------------------------------------------------------------- the cast
 
 
-def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, pixel_angle: float | np.ndarray | None = None,
-         ignore: set[str] | frozenset[str] = frozenset(), shade: bool = True) -> Hits:
-    """Cast N rays (unit ``dirs`` (N,3), ``origins`` (3,) shared or (N,3)) into ``scene``.
+def cast_naive(scene: Scene, origins: np.ndarray, dirs: np.ndarray,
+               pixel_angle: float | np.ndarray | None = None,
+               ignore: set[str] | frozenset[str] = frozenset(), shade: bool = True) -> Hits:
+    """Reference implementation of ``cast`` (array-of-structs, bounding-sphere test on every ray,
+    no tiles): slower, kept as the benchmark baseline and to cross-check the fast path.
+
+    Cast N rays (unit ``dirs`` (N,3), ``origins`` (3,) shared or (N,3)) into ``scene``.
 
     ``pixel_angle`` (rad, scalar or (N,)) is the angular footprint of each ray, used to
     area-sample textures; None = point sampling (bilinear at full texture resolution).
@@ -330,3 +334,393 @@ def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, pixel_angle: float
             grey = col @ _GREY_W
             refl[w] = mat.reflectivity * dark_factor(grey, mat.dark_threshold)
     return Hits(best_t, best_obj, normal, uv, color, refl, cosi, points)
+
+
+# ------------------------------------------------------------------------------ fast path
+# Rays sharing one origin (every sim sensor: a camera's pixels, a laser's beams, a profiler's
+# fan) are stored structure-of-arrays (3, N) and culled per *tile* of rays: each tile is a cone
+# (unit axis, half-angle) tested against an object's bounding sphere, so a small part costs only
+# the pixels around it. Object parameters enter as Python floats so float32 rays stay float32.
+
+
+@dataclass
+class Tiles:
+    """Groups of rays bounded by cones: ``dirs`` (T,3) cone axes, ``cos_half``/``sin_half`` (T,)
+    of the half-angles, ``pix`` (T,K) ray indices (short tiles padded by repetition)."""
+
+    dirs: np.ndarray
+    cos_half: np.ndarray
+    sin_half: np.ndarray
+    pix: np.ndarray
+
+
+def make_tiles(D: np.ndarray, grid: tuple[int, int] | None = None, tile: int = 16) -> Tiles:
+    """Tiles for SoA unit rays ``D`` (3,N): ``tile`` x ``tile`` blocks of an (H,W) ``grid`` (rays
+    in row-major image order) or, without a grid, consecutive blocks of ``tile``^2 rays."""
+    n = D.shape[1]
+    if grid is not None:
+        H, W = grid
+        idx = np.arange(H * W).reshape(H, W)
+        th, tw = -(-H // tile), -(-W // tile)
+        pad = np.pad(idx, ((0, th * tile - H), (0, tw * tile - W)), mode="edge")
+        pix = pad.reshape(th, tile, tw, tile).transpose(0, 2, 1, 3).reshape(th * tw, tile * tile)
+    else:
+        k = tile * tile
+        nt = -(-n // k)
+        flat = np.concatenate([np.arange(n), np.full(nt * k - n, n - 1)])
+        pix = flat.reshape(nt, k)
+    d = D.astype(np.float64)[:, pix]  # (3, T, K)
+    axis = d.sum(axis=2)
+    axis /= np.maximum(np.linalg.norm(axis, axis=0), 1e-300)
+    cos_min = np.clip(np.einsum("it,itk->tk", axis, d).min(axis=1) - 1e-7, -1.0, 1.0)
+    return Tiles(np.ascontiguousarray(axis.T), cos_min, np.sqrt(1.0 - cos_min ** 2), pix)
+
+
+def _cull(tiles: Tiles | None, oc: np.ndarray, r: float) -> np.ndarray | None:
+    """Tile mask (T,) of cones that may meet the bounding sphere at ``oc`` (relative to the ray
+    origin), or None for 'every tile'."""
+    L = float(np.linalg.norm(oc))
+    if tiles is None or L <= r:
+        return None
+    sa = r / L
+    ca = np.sqrt(1.0 - sa * sa)
+    cos_ang = tiles.dirs @ (oc / L)
+    # angle(tile axis, sphere centre) <= a + b  <=>  cos_ang >= cos(a + b), unless a + b >= pi
+    cos_ab = ca * tiles.cos_half - sa * tiles.sin_half
+    wide = np.arcsin(np.clip(tiles.sin_half, 0, 1)) + np.arcsin(sa) >= np.pi / 2
+    return (cos_ang >= cos_ab) | (wide & (tiles.cos_half < 0))
+
+
+def _t_lower_bound(obj, shape, o_l: tuple, L: float, r: float) -> float:
+    """No ray from the origin can meet ``obj`` nearer than this (m)."""
+    lb = max(L - r, 0.0)
+    if shape is Plane:
+        lb = max(lb, abs(o_l[2]))
+    elif shape is Box:
+        q = [max(abs(o_l[i]) - obj.size[i] / 2.0, 0.0) for i in range(3)]
+        lb = max(lb, float(np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2)))
+    return lb
+
+
+def _soa_local(R: list, o_l: tuple, D: np.ndarray):
+    """Local ray directions (3 arrays) for rotation rows ``R`` (nested list of R_ray_obj)."""
+    dx, dy, dz = D[0], D[1], D[2]
+    lx = R[0][0] * dx + R[1][0] * dy + R[2][0] * dz
+    ly = R[0][1] * dx + R[1][1] * dy + R[2][1] * dz
+    lz = R[0][2] * dx + R[1][2] * dy + R[2][2] * dz
+    return lx, ly, lz
+
+
+def _fast_plane(obj, o, lx, ly, lz):
+    ox, oy, oz = o
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (-oz) / lz
+        x = ox + t * lx
+        y = oy + t * ly
+    hx, hy = obj.size[0] / 2.0, obj.size[1] / 2.0
+    ok = (t > EPS) & (np.abs(x) <= hx) & (np.abs(y) <= hy)
+    return np.where(ok, t, np.inf).astype(lx.dtype, copy=False), None
+
+
+def _fast_box(obj, o, lx, ly, lz):
+    h = [obj.size[i] / 2.0 for i in range(3)]
+    if all(abs(o[i]) <= h[i] for i in range(3)):
+        return _slab_box(obj, o, lx, ly, lz)
+    # origin outside: only faces whose outward side looks at the origin can be hit first
+    d = (lx, ly, lz)
+    t_best = None
+    part = None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a in range(3):
+            if abs(o[a]) <= h[a]:
+                continue
+            face = h[a] if o[a] > 0 else -h[a]
+            t = (face - o[a]) / d[a]
+            b, c = (a + 1) % 3, (a + 2) % 3
+            ok = (t > EPS) & (np.abs(o[b] + t * d[b]) <= h[b]) & (np.abs(o[c] + t * d[c]) <= h[c])
+            t = np.where(ok, t, np.inf)
+            if t_best is None:
+                t_best, part = t, np.full(len(t), a, dtype=np.int8)
+            else:
+                better = t < t_best
+                t_best = np.where(better, t, t_best)
+                part[better] = a
+    return t_best.astype(lx.dtype, copy=False), part
+
+
+def _slab_box(obj, o, lx, ly, lz):
+    lo, hi = [], []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a, d in enumerate((lx, ly, lz)):
+            h = obj.size[a] / 2.0
+            inv = 1.0 / d
+            t1 = (-h - o[a]) * inv
+            t2 = (h - o[a]) * inv
+            lo.append(np.minimum(t1, t2))
+            hi.append(np.maximum(t1, t2))
+    m01 = np.maximum(lo[0], lo[1])
+    tmin = np.maximum(m01, lo[2])
+    part = (lo[1] > lo[0]).astype(np.int8)
+    part[lo[2] > m01] = 2
+    tmax = np.minimum(np.minimum(hi[0], hi[1]), hi[2])
+    ok = (tmax >= tmin) & (tmax > EPS)
+    t = np.where(tmin > EPS, tmin, tmax)
+    return np.where(ok, t, np.inf).astype(lx.dtype, copy=False), part
+
+
+def _fast_cylinder(obj, o, lx, ly, lz):
+    R, hh = obj.radius, obj.height / 2.0
+    ox, oy, oz = o
+    a = lx * lx + ly * ly
+    b = ox * lx + oy * ly
+    c = ox * ox + oy * oy - R * R
+    disc = b * b - a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.sqrt(np.maximum(disc, 0.0))
+        good = (disc >= 0) & (a > 1e-18)
+        ts0 = (-b - s) / a
+        ts1 = (-b + s) / a
+        ts0 = np.where(good & (ts0 > EPS) & (np.abs(oz + ts0 * lz) <= hh), ts0, np.inf)
+        ts1 = np.where(good & (ts1 > EPS) & (np.abs(oz + ts1 * lz) <= hh), ts1, np.inf)
+        t_side = np.minimum(ts0, ts1)
+        caps = []
+        for zc in (hh, -hh):
+            tc = (zc - oz) / lz
+            x = ox + tc * lx
+            y = oy + tc * ly
+            caps.append(np.where((tc > EPS) & (x * x + y * y <= R * R), tc, np.inf))
+    t = np.minimum(np.minimum(t_side, caps[0]), caps[1])
+    part = np.zeros(len(t), dtype=np.int8)
+    part[(caps[0] <= t) & np.isfinite(caps[0])] = 1
+    part[(caps[1] <= t) & np.isfinite(caps[1])] = 2
+    return t.astype(lx.dtype, copy=False), part
+
+
+def _fast_sphere(obj, oc, D):
+    # rotation-invariant: works in the ray frame directly; oc = centre - origin
+    R = obj.radius
+    b = oc[0] * D[0] + oc[1] * D[1] + oc[2] * D[2]  # = -(o - c).d
+    c = oc[0] ** 2 + oc[1] ** 2 + oc[2] ** 2 - R * R
+    disc = b * b - c
+    s = np.sqrt(np.maximum(disc, 0.0))
+    t = b - s
+    t = np.where(t > EPS, t, b + s)
+    return np.where((disc >= 0) & (t > EPS), t, np.inf).astype(D.dtype, copy=False), None
+
+
+_FAST = {Plane: _fast_plane, Box: _fast_box, Cylinder: _fast_cylinder}
+
+
+def _shape_of(obj) -> type | None:
+    for cls in (Plane, Box, Cylinder, Sphere):
+        if isinstance(obj, cls):
+            return cls
+    return None
+
+
+@dataclass
+class SoAHits:
+    """Fast-path result, in the frame the rays were given in (SoA)."""
+
+    t: np.ndarray  # (N,)
+    obj: np.ndarray  # (N,) int32, -1 miss
+    normal: np.ndarray  # (3, N) facing the origin (0 for misses)
+    cos_incidence: np.ndarray  # (N,)
+    uv: np.ndarray  # (2, N) nan off planes
+    color: np.ndarray  # (N, 3) float32 BGR
+    reflectivity: np.ndarray  # (N,)
+
+
+def trace_shared(scene: Scene, T_ray_objs: list[np.ndarray], origin: np.ndarray, D: np.ndarray,
+                 tiles: Tiles | None = None, pixel_angle: float | None = None,
+                 ignore: set[str] | frozenset[str] = frozenset(), shade: bool = True) -> SoAHits:
+    """Core of ``cast`` for rays sharing ``origin`` (3,), unit SoA directions ``D`` (3,N), all in
+    one 'ray frame' in which the object poses are ``T_ray_objs`` (a camera passes T_cam_obj and
+    its fixed per-pixel rays, so nothing per-pixel is rotated)."""
+    n = D.shape[1]
+    dt = D.dtype
+    best_t = np.full(n, np.inf, dtype=dt)
+    best_obj = np.full(n, -1, dtype=np.int32)
+    best_part = np.zeros(n, dtype=np.int8)
+    origin = np.asarray(origin, dtype=float)
+    cand_of: dict[int, np.ndarray | None] = {}
+    todo = []
+    for k, obj in enumerate(scene.objects):
+        shape = _shape_of(obj)
+        if obj.name in ignore or shape is None:
+            continue
+        T = np.asarray(T_ray_objs[k], dtype=float)
+        R, c = T[:3, :3], T[:3, 3]
+        oc = c - origin
+        r = bounding_radius(obj)
+        o_l = tuple(float(v) for v in R.T @ (origin - c))
+        lb = _t_lower_bound(obj, shape, o_l, float(np.linalg.norm(oc)), r)
+        todo.append((lb, k, obj, shape, R, oc, r, o_l))
+    todo.sort(key=lambda e: e[0])  # near first: far objects are then culled by depth per tile
+    any_hit = False
+    for lb, k, obj, shape, R, oc, r, o_l in todo:
+        tm = _cull(tiles, oc, r)
+        if tiles is not None and any_hit:
+            ntm = len(tiles.dirs) if tm is None else int(tm.sum())
+            if ntm > 0.3 * len(tiles.dirs):  # big object: skip tiles already nearer than it
+                far = best_t[tiles.pix].max(axis=1) >= lb
+                tm = far if tm is None else (tm & far)
+        if tm is None or tm.sum() > 0.85 * len(tm):
+            idx = None
+        else:
+            idx = tiles.pix[tm].ravel()
+            if idx.size == 0:
+                continue
+        Dc = D if idx is None else D[:, idx]
+        if shape is Sphere:
+            t, part = _fast_sphere(obj, tuple(float(v) for v in oc), Dc)
+        else:
+            lx, ly, lz = _soa_local(R.tolist(), o_l, Dc)
+            t, part = _FAST[shape](obj, o_l, lx, ly, lz)
+        if idx is None:
+            better = t < best_t
+            if not better.any():
+                continue
+            np.copyto(best_t, t, where=better)
+            best_obj[better] = k
+            if part is not None:
+                np.copyto(best_part, part, where=better)
+        else:
+            better = t < best_t[idx]
+            if not better.any():
+                continue
+            w = idx[better]
+            best_t[w] = t[better]
+            best_obj[w] = k
+            if part is not None:
+                best_part[w] = part[better]
+        cand_of[k] = idx
+        any_hit = True
+
+    uv = np.full((2, n), np.nan, dtype=dt)
+    if not shade:
+        return SoAHits(best_t, best_obj, np.zeros((3, n), dtype=dt), np.zeros(n, dtype=dt), uv,
+                       np.zeros((n, 3), dtype=np.float32), np.zeros(n, dtype=dt))
+    # Flat faces (planes, box faces) have one normal, colour and reflectivity per (object,
+    # part): look those up from small tables with one gather per attribute; only curved or
+    # textured surfaces are shaded per pixel.
+    nobj = len(scene.objects)
+    ntab = np.zeros((nobj * 3 + 1, 3))
+    ctab = np.zeros((nobj + 1, 3), dtype=np.float32)
+    rtab = np.zeros(nobj + 1)
+    per_pixel: list[int] = []
+    for k in cand_of:
+        obj = scene.objects[k]
+        shape = _shape_of(obj)
+        T = np.asarray(T_ray_objs[k], dtype=float)
+        R, c = T[:3, :3], T[:3, 3]
+        o_l = R.T @ (origin - c)
+        mat = obj.material
+        col = np.asarray(mat.color, dtype=np.float32)
+        ctab[k] = col
+        rtab[k] = mat.reflectivity * float(dark_factor(np.array([col @ _GREY_W]), mat.dark_threshold)[0])
+        if shape is Plane:
+            side = 1.0 if o_l[2] >= 0 else -1.0
+            ntab[3 * k:3 * k + 3] = side * R[:, 2]
+            per_pixel.append(k)  # uv (and texture)
+        elif shape is Box and not all(abs(o_l[i]) <= obj.size[i] / 2.0 for i in range(3)):
+            # from outside, the first face hit on axis a is the one on the origin's side
+            for ax in range(3):
+                ntab[3 * k + ax] = (1.0 if o_l[ax] >= 0 else -1.0) * R[:, ax]
+        else:
+            per_pixel.append(k)
+    key = np.where(best_obj >= 0, best_obj * 3 + best_part, nobj * 3)
+    normal = np.empty((3, n), dtype=dt)
+    for i in range(3):
+        normal[i] = ntab[:, i].astype(dt)[key]
+    ok_obj = np.where(best_obj >= 0, best_obj, nobj)
+    color = ctab[ok_obj]
+    refl = rtab.astype(dt)[ok_obj]
+    for k in per_pixel:
+        idx = cand_of[k]
+        if idx is None:
+            w = np.flatnonzero(best_obj == k)
+        else:
+            w = np.unique(idx[best_obj[idx] == k])
+        if w.size == 0:
+            continue
+        obj = scene.objects[k]
+        shape = _shape_of(obj)
+        T = np.asarray(T_ray_objs[k], dtype=float)
+        R, c = T[:3, :3], T[:3, 3]
+        Rl = R.tolist()
+        o_l = tuple(float(v) for v in R.T @ (origin - c))
+        Dw = D[:, w]
+        tw = best_t[w]
+        mat = obj.material
+        if shape is Plane:
+            lx, ly, _ = _soa_local(Rl, o_l, Dw)
+            uu = (o_l[0] + tw * lx) / obj.size[0] + 0.5
+            vv = 0.5 - (o_l[1] + tw * ly) / obj.size[1]
+            uv[0, w], uv[1, w] = uu, vv
+            if mat.texture is not None:
+                tex = mat.texture
+                if tex.ndim == 2:
+                    tex = np.repeat(tex[:, :, None], 3, axis=2)
+                    mat.texture = tex
+                fp = None
+                if pixel_angle is not None:
+                    nz = ntab[3 * k]
+                    cw = np.abs(nz[0] * Dw[0] + nz[1] * Dw[1] + nz[2] * Dw[2])
+                    texels_per_m = max(tex.shape[1] / obj.size[0], tex.shape[0] / obj.size[1])
+                    fp = tw * (pixel_angle * texels_per_m) / np.maximum(cw, 0.05)
+                col = sample_texture(tex, uu, vv, fp)
+                color[w] = col
+                refl[w] = mat.reflectivity * dark_factor(col @ _GREY_W, mat.dark_threshold)
+            continue
+        if shape is Box:  # origin inside / on a slab plane: per-pixel face normals
+            lx, ly, lz = _soa_local(Rl, o_l, Dw)
+            part = best_part[w].astype(np.intp)
+            dpa = np.choose(part, (lx, ly, lz))
+            sgn = -np.sign(dpa)
+            nw = [R[i][part] * sgn for i in range(3)]
+        elif shape is Cylinder:
+            lx, ly, lz = _soa_local(Rl, o_l, Dw)
+            px, py = o_l[0] + tw * lx, o_l[1] + tw * ly
+            part = best_part[w]
+            r = np.hypot(px, py)
+            r = np.where(r > 0, r, 1.0)
+            side = part == 0
+            nl = (np.where(side, px / r, 0.0), np.where(side, py / r, 0.0),
+                  np.where(part == 1, 1.0, np.where(part == 2, -1.0, 0.0)))
+            nw = [Rl[i][0] * nl[0] + Rl[i][1] * nl[1] + Rl[i][2] * nl[2] for i in range(3)]
+        else:  # sphere
+            rad = obj.radius
+            oc = origin - c
+            nw = [(float(oc[i]) + tw * Dw[i]) / rad for i in range(3)]
+        cd = nw[0] * Dw[0] + nw[1] * Dw[1] + nw[2] * Dw[2]
+        flip = np.where(cd > 0, -1.0, 1.0)
+        for i in range(3):
+            normal[i, w] = nw[i] * flip
+    cosi = np.abs(normal[0] * D[0] + normal[1] * D[1] + normal[2] * D[2])
+    return SoAHits(best_t, best_obj, normal, cosi, uv, color, refl)
+
+
+def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, pixel_angle: float | np.ndarray | None = None,
+         ignore: set[str] | frozenset[str] = frozenset(), shade: bool = True) -> Hits:
+    """Cast N rays (unit ``dirs`` (N,3), ``origins`` (3,) shared or (N,3)) into ``scene``.
+
+    ``pixel_angle`` (rad, scalar) is the angular footprint of each ray, used to area-sample
+    textures; None = point sampling (bilinear at full texture resolution). ``shade=False`` skips
+    normals/colours (only t, obj_index, points are filled). Rays with a shared origin take the
+    tiled structure-of-arrays fast path; per-ray origins (or per-ray footprints) use
+    ``cast_naive``.
+    """
+    dirs = np.asarray(dirs, dtype=float).reshape(-1, 3)
+    origins = np.asarray(origins, dtype=float)
+    if origins.ndim != 1 or (pixel_angle is not None and not np.isscalar(pixel_angle)):
+        return cast_naive(scene, origins, dirs, pixel_angle, ignore, shade)
+    D = np.ascontiguousarray(dirs.T)
+    tiles = make_tiles(D, None, 8) if len(dirs) >= 4096 else None
+    Ts = [o.T_world_obj for o in scene.objects]
+    h = trace_shared(scene, Ts, origins, D, tiles, pixel_angle, ignore, shade)
+    hit = h.obj >= 0
+    points = np.full((len(dirs), 3), np.nan)
+    points[hit] = origins + h.t[hit, None] * dirs[hit]
+    return Hits(h.t, h.obj, np.ascontiguousarray(h.normal.T), np.ascontiguousarray(h.uv.T),
+                h.color, h.reflectivity, h.cos_incidence, points)

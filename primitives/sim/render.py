@@ -22,7 +22,8 @@ import cv2
 import numpy as np
 
 from aimm.geometry.camera import CameraIntrinsics
-from primitives.sim.raycast import Hits, cast
+from aimm.geometry.transforms import invert
+from primitives.sim.raycast import SoAHits, Tiles, make_tiles, trace_shared
 from primitives.sim.scene import Scene
 
 
@@ -66,19 +67,34 @@ class RenderResult:
     depth: np.ndarray | None  # (H,W) uint16 mm, 0 = no reading (None for colour-only renders)
     true_depth: np.ndarray  # (H,W) float m, z of the surface seen by each colour pixel (inf = none)
     labels: np.ndarray  # (H,W) int32 scene object index per colour pixel, -1 = background
-    hits: Hits = field(repr=False, default=None)
+    hits: SoAHits = field(repr=False, default=None)  # in the camera optical frame, SoA
 
 
 # ---------------------------------------------------------------------------- camera rays
 
-_RAYS: dict[tuple, np.ndarray] = {}
+
+@dataclass
+class CameraRays:
+    """Per-pixel unit rays of one lens in the optical frame: (N,3) float64 (``rays``), the same
+    as SoA float32 (``D``) for the fast caster, and the tile cones used to cull objects."""
+
+    rays: np.ndarray
+    D: np.ndarray
+    tiles: Tiles
+
+
+_RAYS: dict[tuple, CameraRays] = {}
 
 
 def camera_rays(intr: CameraIntrinsics) -> np.ndarray:
     """(H*W, 3) unit rays in the optical frame, one per pixel of the *distorted* image (cached)."""
+    return _camera_bundle(intr).rays
+
+
+def _camera_bundle(intr: CameraIntrinsics) -> CameraRays:
     key = (intr.width, intr.height, intr.K.tobytes(), intr.D.tobytes())
-    r = _RAYS.get(key)
-    if r is None:
+    cr = _RAYS.get(key)
+    if cr is None:
         v, u = np.mgrid[0:intr.height, 0:intr.width]
         px = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
         if np.any(intr.D):
@@ -87,33 +103,38 @@ def camera_rays(intr: CameraIntrinsics) -> np.ndarray:
             xy = (px - [intr.cx, intr.cy]) / [intr.fx, intr.fy]
             r = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
             r /= np.linalg.norm(r, axis=1, keepdims=True)
+        D = np.ascontiguousarray(r.T, dtype=np.float32)
+        cr = CameraRays(r, D, make_tiles(D, (intr.height, intr.width), 16))
         if len(_RAYS) > 16:
             _RAYS.clear()
-        _RAYS[key] = r
-    return r
+        _RAYS[key] = cr
+    return cr
 
 
 def _cast_camera(scene: Scene, T_world_cam: np.ndarray, intr: CameraIntrinsics,
-                 ignore: frozenset[str] = frozenset()) -> tuple[Hits, np.ndarray]:
-    rays = camera_rays(intr)
-    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
-    dirs = rays @ R.T
-    hits = cast(scene, t, dirs, pixel_angle=1.0 / intr.fx, ignore=ignore)
-    return hits, rays
+                 ignore: frozenset[str] = frozenset()) -> tuple[SoAHits, CameraRays]:
+    """Cast every pixel's ray; results in the camera optical frame (objects are moved into the
+    camera frame instead of rotating 300k+ rays into the world)."""
+    cr = _camera_bundle(intr)
+    T_cam_world = invert(np.asarray(T_world_cam, dtype=float))
+    Ts = [T_cam_world @ np.asarray(o.T_world_obj, dtype=float) for o in scene.objects]
+    hits = trace_shared(scene, Ts, np.zeros(3), cr.D, cr.tiles, 1.0 / intr.fx, ignore)
+    return hits, cr
 
 
-def _shade(hits: Hits, intr: CameraIntrinsics, cm: ColorModel, rng: np.random.Generator) -> np.ndarray:
+def _shade(hits: SoAHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: ColorModel,
+           rng: np.random.Generator) -> np.ndarray:
     l = np.asarray(cm.light_dir_world, dtype=float)
-    l = l / np.linalg.norm(l)
-    lam = np.clip(hits.normal @ l, 0.0, 1.0)
-    gain = (cm.ambient + cm.diffuse * lam).astype(np.float32)
+    l = T_world_cam[:3, :3].T @ (l / np.linalg.norm(l))  # light direction in the camera frame
+    lam = l[0] * hits.normal[0] + l[1] * hits.normal[1] + l[2] * hits.normal[2]
+    gain = (cm.ambient + cm.diffuse * np.clip(lam, 0.0, 1.0)).astype(np.float32)
     img = hits.color * gain[:, None]
-    img[~hits.hit] = np.asarray(cm.background, dtype=np.float32)
+    img[hits.obj < 0] = np.asarray(cm.background, dtype=np.float32)
     img = img.reshape(intr.height, intr.width, 3)
     if cm.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), cm.blur_sigma)
     if cm.noise_sigma > 0:
-        img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cm.noise_sigma)
+        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cm.noise_sigma)
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -122,7 +143,7 @@ def render_color(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrin
                  ignore: frozenset[str] = frozenset()) -> np.ndarray:
     """Colour image (H,W,3) uint8 BGR seen from ``T_world_cam`` (optical frame) through the lens."""
     hits, _ = _cast_camera(scene, T_world_cam, intrinsics, ignore)
-    return _shade(hits, intrinsics, model or ColorModel(), rng)
+    return _shade(hits, np.asarray(T_world_cam, float), intrinsics, model or ColorModel(), rng)
 
 
 # ---------------------------------------------------------------------------------- depth
@@ -138,46 +159,64 @@ def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx
     """Apply the structured-light error model to a true depth grid (H,W) in m (inf = no surface).
 
     ``fx`` is the focal length of this grid in px. Returns measured z in m (0 = no reading),
-    before misregistration.
+    before misregistration. float32 throughout: depth is reported in whole millimetres anyway.
     """
+    z = np.asarray(z, dtype=np.float32)
     h, w = z.shape
     surf = np.isfinite(z)
     valid = surf & (z >= m.z_min) & (z <= m.z_max) & (refl >= m.min_reflectivity)
-    # grazing incidence: the projected dots smear and the correlation fails; 50 % at grazing_deg
-    ang = np.degrees(np.arccos(np.clip(cosi, 0.0, 1.0)))
-    p_hole = np.clip((ang - (m.grazing_deg - 5.0)) / 10.0, 0.0, 1.0)
-    valid &= rng.random(z.shape) >= p_hole
+    # grazing incidence: the projected dots smear and the correlation fails; 50 % at grazing_deg,
+    # ramping over +-5 deg (random draws only where the ramp applies)
+    steep = valid & (cosi < np.cos(np.radians(m.grazing_deg - 5.0)))
+    if steep.any():
+        ang = np.degrees(np.arccos(np.clip(cosi[steep], 0.0, 1.0)))
+        p_hole = np.clip((ang - (m.grazing_deg - 5.0)) / 10.0, 0.0, 1.0)
+        holes = rng.random(p_hole.shape) < p_hole
+        ys, xs = np.nonzero(steep)
+        valid[ys[holes], xs[holes]] = False
     if m.projector_shadow:
         # projector at +x of the camera: projector column u_p = u - fx b / z. A pixel is shadowed
-        # when some pixel to its right (nearer surface) lands at or left of it in the projector.
-        u = np.arange(w, dtype=float)[None, :]
+        # when some pixel to its right (a nearer surface) lands at or left of it in the projector.
+        u = np.arange(w, dtype=np.float32)[None, :]
         with np.errstate(divide="ignore"):
-            up = np.where(surf, u - fx * m.baseline / np.where(surf, z, 1.0), np.inf)
+            up = u - np.float32(fx * m.baseline) / z  # z = inf -> u (never shadows anything)
         rmin = np.minimum.accumulate(up[:, ::-1], axis=1)[:, ::-1]
-        nxt = np.concatenate([rmin[:, 1:], np.full((h, 1), np.inf)], axis=1)
-        valid &= ~(up > nxt)
-    zz = np.where(valid, z, np.nan)
+        shadow = np.zeros_like(valid)
+        shadow[:, :-1] = up[:, :-1] > rmin[:, 1:]
+        valid &= ~shadow
+    zz = np.where(valid, z, np.float32(np.nan))
     # mixed (flying) pixels: the correlation window straddles an edge and returns a depth between
     if m.mixed_fraction > 0:
-        pad = np.pad(zz, 1, constant_values=np.nan)
-        neigh = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
-        diff = neigh - zz[None]
-        adiff = np.nan_to_num(np.abs(diff), nan=-1.0)
-        k = np.argmax(adiff, axis=0)
-        dmax = np.take_along_axis(diff, k[None], axis=0)[0]
-        edge = np.abs(np.nan_to_num(dmax)) > (m.edge_jump + 0.02 * np.nan_to_num(zz))
-        mix = edge & (rng.random(z.shape) < m.mixed_fraction)
-        alpha = rng.random(z.shape)
-        zz = np.where(mix, zz + alpha * np.nan_to_num(dmax), zz)
+        best_a = np.zeros_like(zz)
+        best_d = np.zeros_like(zz)
+        with np.errstate(invalid="ignore"):
+            for sl_dst, sl_src in (((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
+                                   ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
+                                   ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                                   ((slice(None), slice(None, -1)), (slice(None), slice(1, None)))):
+                dn = zz[sl_src] - zz[sl_dst]
+                an = np.abs(dn)
+                better = an > best_a[sl_dst]  # nan (invalid neighbour) never wins
+                best_a[sl_dst] = np.where(better, an, best_a[sl_dst])
+                best_d[sl_dst] = np.where(better, dn, best_d[sl_dst])
+            edge = best_a > (np.float32(m.edge_jump) + np.float32(0.02) * zz)
+        ys, xs = np.nonzero(edge)
+        if ys.size:
+            pick = rng.random(ys.size) < m.mixed_fraction
+            ys, xs = ys[pick], xs[pick]
+            alpha = rng.random(ys.size).astype(np.float32)
+            zz[ys, xs] += alpha * best_d[ys, xs]
     # disparity noise and quantisation, in the IR camera's native pixels
-    fb = m.focal * m.baseline
+    fb = np.float32(m.focal * m.baseline)
     with np.errstate(divide="ignore", invalid="ignore"):
         d = fb / zz
-        d = d + rng.standard_normal(z.shape) * (m.k_sigma * fb)
-        dq = np.round(d / m.subpixel) * m.subpixel
-        zq = np.where(dq > 0, fb / dq, np.nan)
-    zq = np.where(np.isfinite(zq) & (zq >= m.z_min) & (zq <= m.z_max), zq, 0.0)
-    return zq
+        if m.k_sigma > 0:
+            d += rng.standard_normal(z.shape, dtype=np.float32) * np.float32(m.k_sigma * fb)
+        q = np.float32(1.0 / m.subpixel)
+        dq = np.round(d * q) / q
+        zq = fb / dq
+        ok = (dq > 0) & (zq >= m.z_min) & (zq <= m.z_max)
+    return np.where(ok, zq, np.float32(0.0))
 
 
 def misregistration_homography(K: np.ndarray, m: StructuredLightModel, scale: float) -> np.ndarray:
@@ -194,11 +233,11 @@ def render(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
            model: StructuredLightModel | None, rng: np.random.Generator,
            color_model: ColorModel | None = None, ignore: frozenset[str] = frozenset()) -> RenderResult:
     """Full render with ground truth. ``model=None`` renders colour only."""
-    hits, rays = _cast_camera(scene, T_world_cam, intrinsics, ignore)
-    color = _shade(hits, intrinsics, color_model or ColorModel(), rng)
+    hits, cr = _cast_camera(scene, T_world_cam, intrinsics, ignore)
+    color = _shade(hits, np.asarray(T_world_cam, float), intrinsics, color_model or ColorModel(), rng)
     H, W = intrinsics.height, intrinsics.width
-    true_z = (hits.t * rays[:, 2]).reshape(H, W)
-    labels = hits.obj_index.reshape(H, W)
+    true_z = (hits.t * cr.D[2]).reshape(H, W)
+    labels = hits.obj.reshape(H, W)
     depth = None
     if model is not None:
         s = _native_grid(intrinsics, model)
