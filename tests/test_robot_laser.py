@@ -1,0 +1,91 @@
+"""Robot ↔ laser calibration (seed §IV) on generated datasets: board on the flange, flange poses
+as UR vectors, laser clouds from the independent generator (walls, floor, panel, dropouts)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from aimm.calibration.robot_laser import calibrate_robot_laser
+from aimm.cli import main
+from aimm.errors import InputFileError
+from aimm.geometry.transforms import T_to_ur, invert, make_T, pose_error, rot_x, rot_y, rot_z
+from aimm.pointcloud import save_points
+from aimm.yamlio import atomic_write_text, dump_yaml
+from test_laser_camera_synth import R_CAMERA_LASER_NOMINAL, default_board, scan_laser
+
+
+def write_robot_dataset(folder, n_views=8, seed=0, mount_error=None, tilt="both"):
+    rng = np.random.default_rng(seed)
+    board = default_board()
+    centre = np.array([(board.cols - 1) * board.square / 2, (board.rows - 1) * board.square / 2, 0.0])
+    T_base_laser = make_T(rot_z(np.deg2rad(25)) @ rot_y(np.deg2rad(8)), [0.35, 0.55, 0.65])
+    T_fb_true = make_T(rot_z(np.deg2rad(90)), [0, 0, 0.06]) @ make_T(t=-centre)
+    T_fb_said = T_fb_true if mount_error is None else T_fb_true @ mount_error
+    views = []
+    for i in range(n_views):
+        a = rng.uniform(-35, 35) if tilt in ("both", "horizontal") else 0.0
+        b = rng.uniform(-35, 35) if tilt in ("both", "vertical") else 0.0
+        R = R_CAMERA_LASER_NOMINAL.T @ rot_x(np.deg2rad(a)) @ rot_y(np.deg2rad(b)) @ rot_z(rng.uniform(-0.3, 0.3))
+        r = rng.uniform(1.0, 1.6)
+        az, el = np.deg2rad(rng.uniform(-25, 25)), np.deg2rad(rng.uniform(-15, 15))
+        c = r * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        T_lb = make_T(R, c - R @ centre)
+        pts = scan_laser(board, T_lb, rng, az_step_deg=0.35, el_step_deg=0.4)
+        save_points(folder / f"view_{i:02d}.ply", pts)
+        T_bf = T_base_laser @ T_lb @ invert(T_fb_true)
+        T_bf = make_T(T_bf[:3, :3], T_bf[:3, 3] + rng.normal(0, 0.0002, 3))  # arm repeatability
+        views.append({"name": f"view_{i:02d}", "T_base_flange": T_to_ur(T_bf)})
+    w, h = board.outer_size
+    doc = {"board": {"width": w, "height": h}, "T_flange_board": T_to_ur(T_fb_said), "views": views,
+           "T_base_laser_truth": T_base_laser.tolist()}
+    atomic_write_text(folder / "robot_laser.yaml", dump_yaml(doc))
+    return T_base_laser
+
+
+def test_refined_and_seed_recover_T_base_laser(tmp_path):
+    T_true = write_robot_dataset(tmp_path, seed=1)
+    ref = calibrate_robot_laser(tmp_path)
+    seed = calibrate_robot_laser(tmp_path, "seed")
+    dt, dr = pose_error(ref.T_base_laser, T_true)
+    assert len(ref.views_used) == 8, ref.views_rejected
+    assert dt < 0.003 and np.degrees(dr) < 0.15
+    dts, drs = pose_error(seed.T_base_laser, T_true)
+    assert dts < 0.03 and np.degrees(drs) < 1.0
+    assert ref.rms_point_to_plane_m < 0.0025
+
+
+def test_board_mount_error_is_estimated_with_fit_board_mount(tmp_path, capsys):
+    err = make_T(rot_x(np.deg2rad(1.5)), [0.0, 0.0, 0.004])  # board 4 mm proud and tilted 1.5 deg
+    T_true = write_robot_dataset(tmp_path, seed=2, mount_error=err)
+    plain = calibrate_robot_laser(tmp_path)
+    rc = main(["calibrate", "robot-laser", str(tmp_path), "--fit-board-mount", "--json"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    dt_fit, dr_fit = pose_error(np.array(doc["T_base_laser"]), T_true)
+    dt_plain, dr_plain = pose_error(plain.T_base_laser, T_true)
+    # 8 views: the mount offset along the board normal is only partly separable from the laser
+    # position, so a few mm remain; without the mount fit the error is several times larger.
+    assert dt_fit < 0.006 and np.degrees(dr_fit) < 0.2
+    assert dt_fit < 0.5 * dt_plain and dr_fit < 0.5 * dr_plain
+    assert "T_flange_board_estimated" in doc
+
+
+def test_flange_turned_about_one_axis_only_is_refused(tmp_path, capsys):
+    write_robot_dataset(tmp_path, n_views=5, seed=3, tilt="vertical")
+    assert main(["calibrate", "robot-laser", str(tmp_path)]) == 1
+    assert "only one direction" in capsys.readouterr().err
+
+
+def test_dataset_errors_name_file_and_line(tmp_path):
+    (tmp_path / "robot_laser.yaml").write_text(
+        "board: {width: 0.4, height: 0.3}\nT_flange_board: [0, 0, 0.05, 0, 0]\nviews: []\n")
+    with pytest.raises(InputFileError, match=r"robot_laser.yaml:2:1.*UR pose"):
+        calibrate_robot_laser(tmp_path)
+    (tmp_path / "robot_laser.yaml").write_text(
+        "board: {width: 0.4, height: 0.3}\nT_flange_board: [0, 0, 0.05, 0, 0, 0]\n"
+        "views:\n  - {name: view_00, T_base_flange: [0, 0, 0.5, 0, 0, 0]}\n")
+    with pytest.raises(InputFileError, match=r"robot_laser.yaml:4.*view_00.ply"):
+        calibrate_robot_laser(tmp_path)
