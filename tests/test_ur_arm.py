@@ -112,9 +112,9 @@ def test_ik_and_tool_button(arm, robot):
     with pytest.raises(UnreachableError):
         arm.inverse_kinematics(far)
     assert arm.can_reach(arm.pose())
-    assert not arm.read_tool_button()
+    assert not arm.tool_digital_input()
     robot.tool_inputs[0] = True
-    assert arm.read_tool_button()
+    assert arm.tool_digital_input()
 
 
 @pytest.mark.hardware
@@ -134,3 +134,22 @@ def test_live_robot_status_and_small_move():
         assert T_from_ur(arm._r.getActualTCPPose()).shape == (4, 4)
     finally:
         arm.close()
+
+
+def test_tool_input_is_an_operator_confirm_button(arm, robot):
+    import threading
+
+    from primitives.operator.button import ButtonOperator
+
+    op = ButtonOperator.from_arm(arm, poll_period=0.005, timeout=2.0, notify_fn=lambda m: None)
+
+    def press():
+        time.sleep(0.05)
+        robot.tool_inputs[0] = True
+        time.sleep(0.05)
+        robot.tool_inputs[0] = False
+
+    threading.Thread(target=press).start()
+    assert op.guide(arm, "place the TCP and press the tool button", FreeAxes.ROTATIONS)
+    assert ("freedriveMode", [0, 0, 0, 1, 1, 1], [0.0] * 6) in robot.calls
+    assert robot.calls[-1] == ("endFreedriveMode",)

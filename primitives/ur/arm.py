@@ -256,7 +256,7 @@ class URArm(Arm):
             return False
         return bool(self._c.isPoseWithinSafetyLimits(T_to_ur(np.asarray(T_base_tcp))))
 
-    def read_tool_button(self, index: int = 0) -> bool:
+    def tool_digital_input(self, index: int = 0) -> bool:
         """The tool's digital input ``index`` (0 or 1): an operator confirm button."""
         return bool(self._r.getDigitalInState(TOOL_INPUT_BASE + index))
 
