@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aimm.geometry.transforms import transform_points
+
 sys.path.insert(0, str(Path(__file__).parent))
 from fused_path_sim import calibrated_cell, workpiece_top_pixels  # noqa: E402
 
@@ -89,7 +91,7 @@ def test_execute_touches_the_workpiece_only_at_the_points(sim):
     res = FusedPath().run(ctx, params)
     assert len(res.outputs["moves"]) == 15 and len(cell.arm.motion_log) - m0 == 15
     new = world.contact_log[n0:]
-    zone = np.array([w.position for w in params.points]) + world.T_world_base()[:3, 3]
+    zone = transform_points(world.T_world_base(), np.array([w.position for w in params.points]))
     assert new, "a touching path must reach the surface"
     for c in new:
         assert c.object == "workpiece"
