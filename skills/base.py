@@ -158,8 +158,8 @@ class Skill:
     def run(self, ctx: SkillContext, params: SkillParams) -> SkillResult:
         """Pre-conditions, execute, post-conditions; raises ``SkillFailure``."""
         lc = self.lifecycle
-        if lc.state != "taught":  # type: ignore[attr-defined]
-            lc.rearm()  # type: ignore[attr-defined]
+        if lc.state not in ("taught", "succeeded", "failed", "aborted"):  # type: ignore
+            lc.load()  # type: ignore[attr-defined]  (idle: run with given parameters)
         failures = self.check(ctx, params)
         if failures:
             raise failures[0]

@@ -8,8 +8,8 @@ corrupting the state.
     idle ──teach──▶ teaching ──taught──▶ taught ──start──▶ executing ──succeed──▶ succeeded
                       │ cancel_teach → idle               │  ▲ pause/resume ▼     fail ──▶ failed
                       └ fail → failed                     └──── paused ──── abort ──▶ aborted
-Terminal states (succeeded, failed, aborted) return to ``taught`` with ``rearm`` so the instance
-can run again (a task step runs many times).
+A finished instance (succeeded, failed, aborted) may ``start`` again directly — a task step runs
+many times — or go back to ``taught`` with ``rearm``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,9 @@ TRANSITIONS = [
     {"trigger": "cancel_teach", "source": "teaching", "dest": "idle"},
     {"trigger": "load", "source": ["idle", "taught", "succeeded", "failed", "aborted"],
      "dest": "taught"},
-    {"trigger": "start", "source": "taught", "dest": "executing"},
+    # a finished instance may start again directly (a task step runs many times)
+    {"trigger": "start", "source": ["taught", "succeeded", "failed", "aborted"],
+     "dest": "executing"},
     {"trigger": "pause", "source": "executing", "dest": "paused"},
     {"trigger": "resume", "source": "paused", "dest": "executing"},
     {"trigger": "succeed", "source": "executing", "dest": "succeeded"},

@@ -119,7 +119,7 @@ class Runner:
         self.quiet = quiet
         self.resume = resume
         self.install_signals = install_signals
-        self._skills: dict[str, Skill] = {}
+        self._skills: dict[type, Skill] = {}
         self._last: dict[str, bool] = {}  # step id -> last outcome ok (for until conditions)
         self.summary = RunSummary(task.name, "running")
         for s in task.leaf_steps():
@@ -282,9 +282,11 @@ class Runner:
         return False
 
     def _skill(self, step: Step) -> Skill:
-        s = self._skills.get(step.id)
+        # one instance (one lifecycle machine) per skill class: steps run one at a time, and a
+        # transitions Machine costs milliseconds to build
+        s = self._skills.get(step.skill_cls)
         if s is None:
-            s = self._skills[step.id] = step.skill_cls()
+            s = self._skills[step.skill_cls] = step.skill_cls()
         return s
 
     # ------------------------------------------------------------------ one step
