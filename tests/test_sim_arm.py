@@ -204,3 +204,16 @@ def test_body_clearance_sees_links_hitting_an_obstacle():
     world.scene.add(Box("beam", make_T(t=elbow), size=(0.05, 0.05, 0.05)))
     d, name = arm.body_clearance(ignore=("floor",))
     assert name == "beam" and d < 0
+
+
+def test_thin_plate_crossed_between_samples_is_a_contact():
+    from primitives.sim.scene import Box
+
+    world = SimWorld(Scene(), {"s": make_T(t=[0, 0, 0.75])}, "s", seed=1)
+    arm = SimArm(world, tcp=TCP, repeatability=0.0)
+    arm.move_linear(make_T(DOWN, [0.4, -0.2, 0.1]))
+    # 3 mm sheet standing across the path, between two 2 cm planning samples
+    world.scene.add(Box("sheet", world.T_world_base() @ make_T(t=[0.4, 0.009, 0.1]),
+                        size=(0.2, 0.003, 0.2)))
+    arm.move_linear(make_T(DOWN, [0.4, 0.2, 0.1]))
+    assert {c.object for c in world.contact_log} == {"sheet"}

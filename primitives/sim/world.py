@@ -377,7 +377,8 @@ class SimWorld:
         if not self.check_tool_contacts:
             return
         ignore = [o.name for o in self.scene.objects if "button" in o.tags]
-        for c in self.contacts_along(P, 0.0, ignore=ignore, step=None, radius=self.tool_radius):
+        # densified: the arm's samples are ~2 cm apart, thin plates must not slip between them
+        for c in self.contacts_along(P, 0.0, ignore=ignore, step=0.005, radius=self.tool_radius):
             c.motion = motion
             self.contact_log.append(c)
 
