@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 __all__ = [
     "CircleFit", "SphereFit", "CylinderFit", "FitError",
@@ -80,6 +79,85 @@ def robust_sigma(residuals: np.ndarray) -> float:
     if r.size == 0:
         return 0.0
     return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
+@dataclass
+class _LMResult:
+    x: np.ndarray
+    jac: np.ndarray
+    fun: np.ndarray
+
+
+def _lm(fun, x0: np.ndarray, jac=None, loss: str = "linear", f_scale: float = 1.0,
+        max_iter: int = 50) -> _LMResult:
+    """Small dense Levenberg-Marquardt with IRLS robust losses (soft_l1, huber, linear).
+
+    Why not scipy.optimize.least_squares: its TRF solver takes an SVD of the full N x p Jacobian
+    every iteration; for tens of thousands of points and p <= 5 the p x p normal equations are
+    two orders of magnitude cheaper and just as accurate here.
+    """
+    def jac_fd(x, r):
+        J = np.empty((len(r), len(x)))
+        for i in range(len(x)):
+            h = 1e-7 * max(1e-3, abs(x[i]))
+            xp = x.copy()
+            xp[i] += h
+            J[:, i] = (fun(xp) - r) / h
+        return J
+
+    def weights(r):
+        if loss == "soft_l1":
+            return 1.0 / np.sqrt(1 + (r / f_scale) ** 2)
+        if loss == "huber":
+            a = np.abs(r)
+            return np.where(a <= f_scale, 1.0, f_scale / np.maximum(a, 1e-300))
+        return np.ones_like(r)
+
+    def cost(r):
+        if loss == "soft_l1":
+            return float(np.sum(2 * f_scale ** 2 * (np.sqrt(1 + (r / f_scale) ** 2) - 1)))
+        if loss == "huber":
+            a = np.abs(r)
+            return float(np.sum(np.where(a <= f_scale, r * r, 2 * f_scale * a - f_scale ** 2)))
+        return float(r @ r)
+
+    x = np.asarray(x0, dtype=float).copy()
+    r = fun(x)
+    J = jac(x) if jac is not None else jac_fd(x, r)
+    c = cost(r)
+    lam = 1e-4
+    for _ in range(max_iter):
+        w = weights(r)
+        A = J.T @ (J * w[:, None])
+        g = J.T @ (w * r)
+        D = np.diag(np.maximum(np.diag(A), 1e-300))
+        done = False
+        while True:
+            try:
+                dx = -np.linalg.solve(A + lam * D, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                if lam > 1e12:
+                    done = True
+                    break
+                continue
+            xn = x + dx
+            rn = fun(xn)
+            cn = cost(rn)
+            if np.isfinite(cn) and cn <= c:
+                small = c - cn <= 1e-14 * max(c, 1e-300) or np.abs(dx).max() <= 1e-15 * max(1.0, np.abs(x).max())
+                x, r, c = xn, rn, cn
+                J = jac(x) if jac is not None else jac_fd(x, r)
+                lam = max(lam / 10, 1e-12)
+                done = small
+                break
+            lam *= 10
+            if lam > 1e12:
+                done = True
+                break
+        if done:
+            break
+    return _LMResult(x=x, jac=J, fun=r)
 
 
 def _samples(gen: np.random.Generator, n: int, m: int, k: int) -> np.ndarray:
@@ -148,8 +226,7 @@ def _refine_circle(P: np.ndarray, centre: np.ndarray, radius: float, loss: str,
         return np.column_stack([-d[:, 0] / n, -d[:, 1] / n, -np.ones(len(P))])
 
     x0 = np.array([centre[0], centre[1], radius], dtype=float)
-    res = least_squares(fun, x0, jac=jac, loss=loss, f_scale=f_scale, method="trf",
-                        x_scale="jac")
+    res = _lm(fun, x0, jac=jac, loss=loss, f_scale=f_scale)
     return res.x[:2].copy(), float(res.x[2])
 
 
@@ -276,6 +353,8 @@ def fit_sphere(points: np.ndarray, *, radius: float | None = None, threshold: fl
             ok &= np.abs(Rr - radius) < max(0.1 * radius, 3 * tau)
         if radius_range is not None:
             ok &= (Rr >= radius_range[0]) & (Rr <= radius_range[1])
+        elif radius is None:  # a plane in the points looks like a huge sphere: bound by the extent
+            ok &= Rr <= 0.5 * float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
         if ok.any():
             C, Rr = C[ok], Rr[ok]
             sub = P if n <= 4000 else P[gen.choice(n, 4000, replace=False)]
@@ -305,7 +384,7 @@ def fit_sphere(points: np.ndarray, *, radius: float | None = None, threshold: fl
             return J if fixed_r else np.column_stack([J, -np.ones(len(Pin))])
 
         x0 = x[:3] if fixed_r else x
-        res = least_squares(fun, x0, jac=jac, loss=loss, f_scale=f_scale, x_scale="jac")
+        res = _lm(fun, x0, jac=jac, loss=loss, f_scale=f_scale)
         out = np.concatenate([res.x, [radius]]) if fixed_r else res.x
         return out, res.jac
 
@@ -436,7 +515,7 @@ def fit_cylinder(points: np.ndarray, *, radius: float | None = None,
         x0 = np.zeros(4 if radius is not None else 5)
         if radius is None:
             x0[4] = r
-        res = least_squares(fun, x0, loss=loss, f_scale=f_scale, x_scale="jac")
+        res = _lm(fun, x0, loss=loss, f_scale=f_scale)
         return unpack(res.x)
 
     pt, d, r = refine(pt, d, r, P0[inl], "soft_l1", tau / 3.0)
