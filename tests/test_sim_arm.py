@@ -217,3 +217,27 @@ def test_thin_plate_crossed_between_samples_is_a_contact():
                         size=(0.2, 0.003, 0.2)))
     arm.move_linear(make_T(DOWN, [0.4, 0.2, 0.1]))
     assert {c.object for c in world.contact_log} == {"sheet"}
+
+
+def test_kinematic_error_makes_true_flange_differ_from_reported(tmp_path):
+    from primitives.cell import load_cell
+
+    p = tmp_path / "c.yaml"
+    p.write_text("""\
+name: ke
+world: {stations: {s: {pose: [0, 0, 0.75, 0, 0, 0]}}}
+devices:
+  arm: {kind: arm, backend: sim, repeatability: 0.0,
+        kinematic_error: {joint_offsets: [0.001, -0.0005, 0.0008, 0, 0, 0], a2: 0.0004}}
+""")
+    cell = load_cell(p)
+    arm = cell.arm
+    dt, _ = pose_error(arm.flange_pose(), arm.true_flange_pose())
+    assert 2e-4 < dt < 3e-3  # sub-mm to mm: what a kinematic calibration would find
+    T = arm.pose()
+    T[0, 3] += 0.05
+    arm.move_linear(T)
+    assert pose_error(arm.pose(), T)[0] < 1e-9  # the controller believes it arrived exactly
+    p.write_text(p.read_text().replace("a2: 0.0004", "a2: 0.5"))
+    with pytest.raises(Exception, match="kinematic_error.a2"):
+        load_cell(p)

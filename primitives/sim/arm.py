@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -70,10 +70,15 @@ class SimArm(Arm):
                  true_tcp: np.ndarray | None = None, repeatability: float = 3e-5,
                  realtime: bool = False, rng: np.random.Generator | None = None,
                  max_joint_speed: float = 3.14, path_step: float = 0.02,
-                 max_path_steps: int = 60) -> None:
+                 max_path_steps: int = 60, true_params: urk.URParams | None = None,
+                 joint_offsets: np.ndarray | None = None) -> None:
         self.name = name
         self.world = world
         self.params = params
+        # the physical arm: nominal kinematics unless a kinematic error is configured (the
+        # controller, like a real UR, computes pose() with the nominal model)
+        self.true_params = params if true_params is None else true_params
+        self.joint_offsets = np.zeros(6) if joint_offsets is None else np.asarray(joint_offsets, float)
         self.q = np.array(Q_HOME if q_start is None else q_start, dtype=float).reshape(6)
         if not params.within_limits(self.q):
             raise DeviceError(f"{name}: start joints {np.round(self.q, 3).tolist()} outside limits")
@@ -104,7 +109,10 @@ class SimArm(Arm):
         return self.q.copy()
 
     def true_flange_pose(self) -> np.ndarray:
-        return urk.fk(self.q, self.params)
+        return self._true_fk(self.q)
+
+    def _true_fk(self, q: np.ndarray) -> np.ndarray:
+        return urk.fk(q + self.joint_offsets, self.true_params)
 
     def true_tool_pose(self) -> np.ndarray:
         """TRUE ``T_base_tool`` of the physical tool centre."""
@@ -118,7 +126,7 @@ class SimArm(Arm):
         """
         q = self.q if q is None else np.asarray(q, dtype=float)
         Twb = self.world.T_world_base()
-        Ts = [np.eye(4)] + urk.fk_all(q, self.params)
+        Ts = [np.eye(4)] + urk.fk_all(q + self.joint_offsets, self.true_params)
         origins = [(Twb @ T)[:3, 3] for T in Ts]
         # shoulder offset: frame 1 origin lies on the base axis; the upper arm starts d4-ish aside
         segs = [(origins[1], origins[2], 0.06), (origins[2], origins[3], 0.05),
@@ -373,7 +381,7 @@ class SimArm(Arm):
 
     def _tool_points(self, qs: list[np.ndarray]) -> np.ndarray:
         Twb = self.world.T_world_base()
-        return np.array([(Twb @ urk.fk(q, self.params) @ self.true_tool)[:3, 3] for q in qs])
+        return np.array([(Twb @ self._true_fk(q) @ self.true_tool)[:3, 3] for q in qs])
 
     def _execute(self, kind: str, target: Any, qs: list[np.ndarray], duration: float,
                  speed: float, acceleration: float, check_faults: bool = True) -> None:
@@ -431,7 +439,8 @@ def from_config(config: Any, ctx: Any) -> SimArm:
     name = getattr(getattr(ctx, "device", None), "name", None) or "arm"
     f = FieldReader(config, ctx.cell_path, f"devices.{name}")
     f.check_unknown({"kind", "backend", "description", "model", "q_start", "tcp", "true_tcp",
-                     "repeatability", "realtime", "joint_limits", "max_joint_speed", "payload"})
+                     "repeatability", "realtime", "joint_limits", "max_joint_speed", "payload",
+                     "kinematic_error"})
     model = f.str("model", "ur5e", choices=sorted(urk.MODELS))
     params = urk.MODELS[model or "ur5e"]
     lim = f.mapping("joint_limits")
@@ -444,6 +453,15 @@ def from_config(config: Any, ctx: Any) -> SimArm:
             lf.add(None, f"devices.{name}.joint_limits: min must be < max for every joint")
         else:
             params = params.with_limits(qmin, qmax)
+    true_params, offsets = None, None
+    ke = f.mapping("kinematic_error")
+    if ke is not None:
+        kf = FieldReader(ke, ctx.cell_path, f"devices.{name}.kinematic_error", f.problems)
+        lengths = ("d1", "a2", "a3", "d4", "d5", "d6")
+        kf.check_unknown({"joint_offsets", *lengths})
+        offsets = kf.vector("joint_offsets", 6, np.zeros(6))
+        deltas = {k: kf.float(k, 0.0, min=-0.01, max=0.01) for k in lengths}
+        true_params = replace(params, **{k: getattr(params, k) + v for k, v in deltas.items()})
     q_start = f.vector("q_start", 6, Q_HOME)
     tcp = f.pose("tcp", np.eye(4))
     true_tcp = f.pose("true_tcp", tcp)
@@ -457,7 +475,8 @@ def from_config(config: Any, ctx: Any) -> SimArm:
         f.add("q_start", f"devices.{name}.q_start: outside the joint limits")
     f.raise_if_problems()
     arm = SimArm(ctx.world, name=name, params=params, q_start=q_start, tcp=tcp, true_tcp=true_tcp,
-                 repeatability=rep, realtime=realtime, rng=ctx.rng_for(name), max_joint_speed=mjs)
+                 repeatability=rep, realtime=realtime, rng=ctx.rng_for(name), max_joint_speed=mjs,
+                 true_params=true_params, joint_offsets=offsets)
     if payload:
         arm.set_payload(payload)
     return arm
