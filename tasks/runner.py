@@ -376,7 +376,7 @@ class Runner:
         from aimm.taught import TaughtRecord
 
         new = skill.run_teach(self.ctx)
-        merged = new.model_dump()
+        merged = new.model_dump(exclude_unset=True)
         if step.use and self.ctx.taught is not None:
             old = step.record
             rec = TaughtRecord(skill=skill.name, schema_version=skill.schema_version,

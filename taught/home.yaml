@@ -1,7 +1,7 @@
 skill: move_to
 schema_version: 1
 version: 1
-taught_at: '2026-12-12T23:30:25Z'
+taught_at: '2026-12-12T23:38:22Z'
 who: demo (scripted hand-guiding in sim)
 cell: sim-demo
 frame: base
@@ -9,7 +9,3 @@ note: shipped demo instance for the sim-demo cell (seed 1, docked at station_a)
 params:
   pose: [0.3, -0.1, 0.3, -3.141592, -0.0, -0.0]
   frame: base
-  motion: joint
-  speed: null
-  acceleration: null
-  tolerance: 0.005

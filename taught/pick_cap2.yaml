@@ -1,7 +1,7 @@
 skill: pick
 schema_version: 1
 version: 1
-taught_at: '2026-12-12T23:30:29Z'
+taught_at: '2026-12-12T23:38:29Z'
 who: demo (scripted hand-guiding in sim)
 cell: sim-demo
 frame: base
@@ -9,8 +9,3 @@ note: shipped demo instance for the sim-demo cell (seed 1, docked at station_a)
 params:
   pose: [0.38, -0.51, 0.0075, -3.141593, 0.0, 0.0]
   frame: base
-  approach: 0.1
-  object: part
-  width: 0.0
-  force: 40.0
-  speed: 0.25

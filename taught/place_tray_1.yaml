@@ -1,7 +1,7 @@
 skill: place
 schema_version: 1
 version: 1
-taught_at: '2026-12-12T23:30:31Z'
+taught_at: '2026-12-12T23:38:32Z'
 who: demo (scripted hand-guiding in sim)
 cell: sim-demo
 frame: base
@@ -9,5 +9,3 @@ note: shipped demo instance for the sim-demo cell (seed 1, docked at station_a)
 params:
   pose: [0.35, 0.32, -0.0155, -3.141592, 0.0, 0.0]
   frame: base
-  approach: 0.1
-  speed: 0.25

@@ -1,13 +1,11 @@
 skill: place
 schema_version: 1
 version: 1
-taught_at: '2026-12-12T23:30:34Z'
+taught_at: '2026-12-12T23:38:37Z'
 who: demo (scripted hand-guiding in sim)
 cell: sim-demo
 frame: base
 note: shipped demo instance for the sim-demo cell (seed 1, docked at station_a)
 params:
-  pose: [0.45, 0.32, -0.0155, -3.141592, 0.0, 0.0]
+  pose: [0.45, 0.32, -0.0155, -3.141592, 0.0, -0.0]
   frame: base
-  approach: 0.1
-  speed: 0.25

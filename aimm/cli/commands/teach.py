@@ -28,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing instance (its previous version is kept)")
     p.add_argument("--operator-script", metavar="FILE", help="scripted operator answers")
+    p.add_argument("--setup", metavar="TASK",
+                   help="run this task first in the same session (e.g. the calibration of the "
+                        "frame given with --frame)")
     p.add_argument("--who", help="who taught it (default $AIMM_OPERATOR or the login name)")
     p.add_argument("--note", default="", help="free text stored with the record")
     add_json_flag(p)
@@ -60,6 +63,16 @@ def run(args) -> int:
         ctx = SkillContext(cell, taught=store)
         ctx.options["frame"] = args.frame
         ctx.prepare()
+        if args.setup:
+            from tasks.loader import load_task
+            from tasks.runner import Runner
+
+            setup = load_task(args.setup)
+            print(f"setup: running '{setup.name}' first", file=out, flush=True)
+            s = Runner(setup, ctx, out=out).run()
+            if s.status != "completed":
+                raise AimmError(f"setup task '{setup.name}' did not complete ({s.status}); "
+                                "nothing taught")
         print(f"teaching '{cls.name}' as '{args.name}' on cell '{cell.name}'"
               + (f" (poses in frame '{args.frame}')" if args.frame != "base" else ""),
               file=out, flush=True)
@@ -70,7 +83,7 @@ def run(args) -> int:
             if f.category is Category.CANCELLED:
                 raise AimmError(f"teaching cancelled; nothing saved ({f.message})") from None
             raise AimmError(f"teaching failed [{f.code}]: {f.message}; nothing saved") from None
-        data = params.model_dump()
+        data = params.model_dump(exclude_unset=True)  # what was taught; defaults stay live
         rec = TaughtRecord(skill=cls.name, schema_version=cls.schema_version, params=data,
                            cell=cell.name, frame=str(data.get("frame", args.frame)),
                            who=args.who, note=args.note)
