@@ -53,9 +53,9 @@ class RobustParams:
     """Tunables of the robust method (defaults suit a Kinect/Xtion-class camera at 0.5-2.5 m)."""
 
     k_noise: float = 1.5e-3  # structured-light depth noise sigma = k z^2 (Khoshelham 2012)
-    roi_scale: float = 1.3  # depth region: code square scaled about its centre (adds quiet zone)
-    ransac_iters: int = 120
-    ransac_sample: int = 3000  # points scored per hypothesis
+    roi_scale: float = 1.5  # depth region: code square scaled about its centre (adds quiet zone)
+    ransac_iters: int = 60
+    ransac_sample: int = 1500  # points scored per hypothesis
     min_inlier_fraction: float = 0.6
     min_points: int = 200
     max_plane_rms_factor: float = 2.5  # reject when RMS > factor * expected sigma + 1 mm
@@ -63,6 +63,9 @@ class RobustParams:
     max_corner_rms: float = 0.02  # corner fit residual, relative to the code size
     max_ippe_angle_deg: float = 25.0  # depth normal vs image (IPPE) normal: gross disagreement
     max_frame_shift_px: float = 1.5  # a frame whose corners moved more is dropped (camera moved)
+    corner_sigma_px: float = 0.1  # corner noise assumed with a single frame
+    corner_sigma_floor_px: float = 0.05  # never trust corners more than this (blur, print)
+    depth_bias_per_m: float = 1.0e-3  # systematic depth offset allowance, per metre of range
     seed: int = 0
 
 
@@ -261,7 +264,7 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     dets = [det]
     for c in colors[first + 1:]:
         # same static camera: refine from the first frame's corners instead of decoding again
-        rc, _, ok = refine_corners(to_gray(c), det.corners, modules=det.modules)
+        rc, _, ok = refine_corners(to_gray(c), det.corners, modules=det.modules, iterations=1)
         if ok:
             dets.append(QRDetection(det.text, rc, det.raw_corners, det.backend, det.variant,
                                     det.modules, True))
@@ -347,14 +350,38 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
         raise QRCalibrationError(
             "qr.fit_rejected", f"measured code side {sides.mean() * 1000:.1f} mm differs from the "
                                f"given {code_size * 1000:.1f} mm by {size_err:+.1%} (wrong --code-size or bad depth)")
+    # Distance of the plane: depth carries a systematic offset (disparity quantisation, colour-
+    # depth misregistration on a tilted surface: ~1 mm at 1.5 m) while the image scale of a code
+    # of known size is good to (corner noise / side). Fuse the two by their variances.
+    side_px = float(np.mean([np.linalg.norm(corners[i] - corners[(i + 1) % 4]) for i in range(4)]))
+    if n_color > 1:
+        c_sig = float(np.sqrt(np.mean(np.var(allc[keep], axis=0, ddof=1))) / np.sqrt(n_color))
+    else:
+        c_sig = prm.corner_sigma_px
+    c_sig = max(c_sig, prm.corner_sigma_floor_px)
+    # scale from the finder-pattern corners only (TL-TR, TL-BL, TR-BL): BR is extrapolated
+    fin = np.array([np.linalg.norm(Pc[0] - Pc[1]), np.linalg.norm(Pc[0] - Pc[3]),
+                    np.linalg.norm(Pc[1] - Pc[3]) / np.sqrt(2.0)])
+    d_img = dist * code_size / float(fin.mean())
+    s_img = abs(d_img) * c_sig / side_px
+    s_dep = float(np.hypot(sigma_exp / np.sqrt(max(int(inl.sum()), 1)), prm.depth_bias_per_m * z_med))
+    w_img = s_dep ** 2 / (s_dep ** 2 + s_img ** 2)
+    dist_f = w_img * d_img + (1.0 - w_img) * dist
+    resid.update({"distance_depth_m": float(abs(dist)), "distance_image_m": float(abs(d_img)),
+                  "distance_weight_image": float(w_img), "corner_sigma_px": c_sig})
+    dist = dist_f
+    Pc = rays * (dist / (rays @ n))[:, None]
+    # centre: mostly the midpoint of the TR-BL diagonal (both finder corners), a little of TL-BR
+    origin = 0.8 * 0.5 * (Pc[1] + Pc[3]) + 0.2 * 0.5 * (Pc[0] + Pc[2])
     # in-plane rotation: 2-D Procrustes of the back-projected corners against the model
     e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
     Q = np.c_[(Pc - origin) @ e1, (Pc - origin) @ e2]
     M = model_corners(code_size)[:, :2]
-    num = np.sum(M[:, 0] * Q[:, 1] - M[:, 1] * Q[:, 0])
-    den = np.sum(M[:, 0] * Q[:, 0] + M[:, 1] * Q[:, 1])
+    wq = np.array([1.0, 1.0, 0.25, 1.0])  # BR has no feature of its own: less weight
+    num = np.sum(wq * (M[:, 0] * Q[:, 1] - M[:, 1] * Q[:, 0]))
+    den = np.sum(wq * (M[:, 0] * Q[:, 0] + M[:, 1] * Q[:, 1]))
     th = np.arctan2(num, den)
     xa = np.cos(th) * e1 + np.sin(th) * e2
     ya = np.cross(n, xa)

@@ -305,17 +305,36 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int | None = 
     """
     corners = np.asarray(corners, dtype=float).reshape(4, 2)
     gray = to_gray(gray)
-    h, w = gray.shape
+    H_full, W_full = gray.shape
+    # work on a crop around the code: the float conversion and sampling stay cheap on big frames
+    side0 = np.mean([np.linalg.norm(corners[i] - corners[(i + 1) % 4]) for i in range(4)])
+    x0, y0 = np.maximum(np.floor(corners.min(0) - 0.4 * side0 - 4), 0).astype(int)
+    x1, y1 = np.minimum(np.ceil(corners.max(0) + 0.4 * side0 + 4), [W_full - 1, H_full - 1]).astype(int)
+    off = np.array([x0, y0], dtype=float)
+    crop = gray[y0:y1 + 1, x0:x1 + 1]
+    c_in = corners - off
     if modules is None:
-        modules = estimate_modules(gray, corners)
+        modules = estimate_modules(crop, c_in)
     if modules is None:
         return corners, None, False
+    rc, ok = _refine_lines(crop, c_in, modules, iterations)
+    if not ok:
+        return corners, modules, False
+    # an edge too close to the crop border means the code touches the image border
+    if np.any(rc + off < 2) or np.any(rc[:, 0] + off[0] > W_full - 3) or np.any(rc[:, 1] + off[1] > H_full - 3):
+        return corners, modules, False
+    return rc + off, modules, True
+
+
+def _refine_lines(gray: np.ndarray, corners: np.ndarray, modules: int,
+                  iterations: int) -> tuple[np.ndarray, bool]:
+    h, w = gray.shape
     N = float(modules)
     img = gray.astype(np.float32)
     c = corners.copy()
     side = np.mean([np.linalg.norm(c[i] - c[(i + 1) % 4]) for i in range(4)])
     if side / N < 1.2:  # modules under ~1 px: edges are not resolvable
-        return corners, modules, False
+        return corners, False
     f7 = 7.0 / N
     # (line name, fixed coordinate axis, fixed value, list of (start, end) along the other axis,
     #  outward normal in model coordinates)
@@ -346,7 +365,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int | None = 
             mod_px = np.linalg.norm(d, axis=1)
             d /= mod_px[:, None]
             if np.any(p_img < 2) or np.any(p_img[:, 0] > w - 3) or np.any(p_img[:, 1] > h - 3):
-                return corners, modules, False
+                return corners, False
             s = np.linspace(-0.85, 1.6, 50)  # in modules: inside (black) -> outside (quiet zone)
             prof_pts = p_img[:, None, :] + (s[None, :, None] * mod_px[:, None, None]) * d[:, None, :]
             prof = _sample(img, prof_pts)
@@ -368,21 +387,21 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int | None = 
             edge_s[(k < 0) | ~good | (v1 <= v0)] = np.nan
             ok = np.isfinite(edge_s) & (np.abs(edge_s) < 0.75)
             if ok.sum() < 4:
-                return corners, modules, False
+                return corners, False
             e = p_img[ok] + (edge_s[ok] * mod_px[ok])[:, None] * d[ok]
             lines[name] = _fit_line(e)
             if lines[name] is None:
-                return corners, modules, False
+                return corners, False
         new = np.array([_intersect(lines["top"], lines["left"]),
                         _intersect(lines["top"], lines["right"]),
                         _intersect(lines["bottom"], lines["right"]),
                         _intersect(lines["bottom"], lines["left"])])
         if not np.all(np.isfinite(new)):
-            return corners, modules, False
+            return corners, False
         c = new
     if np.max(np.linalg.norm(c - corners, axis=1)) > max(3.0, 1.0 * side / N):
-        return corners, modules, False
-    return c, modules, True
+        return corners, False
+    return c, True
 
 
 def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -394,8 +413,8 @@ def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
         if len(p) < 3:
             return None
         c = p.mean(0)
-        _, _, vt = np.linalg.svd(p - c)
-        n = vt[1]
+        q = p - c
+        n = np.linalg.eigh(q.T @ q)[1][:, 0]  # normal: smallest-eigenvalue direction
         dist = float(n @ c)
         r = np.abs(pts @ n - dist)
         mad = np.median(r[keep]) + 1e-6
