@@ -157,3 +157,13 @@ def test_truth_and_seeded_rng(tmp_path, world):
     assert world.clock == 1.5
     with pytest.raises(ValueError):
         world.advance(-1)
+
+
+def test_part_touching_a_wall_sideways_still_drops_to_the_floor(world):
+    cap = world.scene.get("cap")
+    rim = world.scene.get("tray.rim0")  # +y rim, inner face at y = 0.25 + 0.06 - 0.005
+    inner_y = rim.T_world_obj[1, 3] - rim.size[1] / 2
+    world.attach("cap")
+    cap.T_world_obj = make_T(t=[0.4, inner_y - 0.02, 0.724 + 0.0075 + 0.015])  # flush with rim
+    world.detach("cap")
+    assert cap.T_world_obj[2, 3] == pytest.approx(0.724 + 0.0075, abs=2e-4)

@@ -289,24 +289,46 @@ class SimWorld:
         lift = 0.0
         for _ in range(20):  # pushed into the support (or onto another part): lift it out
             d0 = self._min_sdf(pts + [0.0, 0.0, lift], others)
-            if not np.any(d0 < -1e-5):
+            if not np.any(d0 < -1e-4):
                 break
             lift += float(-d0.min()) + 1e-5
         if lift > 0:
             return -lift
-        travelled = np.zeros(len(pts))
-        active = np.ones(len(pts), dtype=bool)
-        for _ in range(200):
+        # sphere tracing down, at least 1 mm a step so a part touching a wall sideways keeps
+        # sliding; a step that ends inside something is bisected back to the contact
+        pts = pts + [0.0, 0.0, lift]
+        tol = 1e-4
+        n = len(pts)
+        t = np.zeros(n)
+        prev = np.zeros(n)
+        hi = np.full(n, np.inf)
+        active = np.ones(n, dtype=bool)
+        down = np.array([0.0, 0.0, 1.0])
+        for _ in range(400):
             if not active.any():
                 break
-            p = pts[active].copy()
-            p[:, 2] -= travelled[active]
-            d = self._min_sdf(p, others)
-            step = np.where(d > 1e-5, np.maximum(d, 1e-4), 0.0)
             idx = np.where(active)[0]
-            travelled[idx] += step
-            active[idx[(d <= 1e-5) | (travelled[idx] >= max_drop)]] = False
-        return float(min(travelled.min(), max_drop))
+            d = self._min_sdf(pts[idx] - t[idx, None] * down, others)
+            pen = d < -tol
+            hi[idx[pen]] = t[idx[pen]]
+            active[idx[pen]] = False
+            ok = idx[~pen]
+            prev[ok] = t[ok]
+            t[ok] += np.maximum(d[~pen], 1e-3)
+            active[ok[t[ok] >= max_drop]] = False
+        hit = np.isfinite(hi)
+        lo = np.where(hit, prev, max_drop)
+        if hit.any():
+            h = np.where(hit)[0]
+            a, b = lo[h].copy(), hi[h].copy()
+            for _ in range(14):
+                mid = (a + b) / 2
+                dm = self._min_sdf(pts[h] - mid[:, None] * down, others)
+                inside = dm < -tol / 2
+                b = np.where(inside, mid, b)
+                a = np.where(inside, a, mid)
+            lo[h] = a
+        return float(min(lo.min(), max_drop)) - lift
 
     @staticmethod
     def _min_sdf(pts: np.ndarray, objs: list[SceneObject]) -> np.ndarray:
