@@ -211,50 +211,51 @@ def write_ply(path: str | Path, points: np.ndarray, colors_rgb: np.ndarray | Non
 # ------------------------------------------------------------------------------ laser grid
 
 
-def _rotz(a):
-    c, s = np.cos(a), np.sin(a)
-    z, o = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+def _model_directions(name: str, beam_grid: np.ndarray, platform_grid: np.ndarray) -> np.ndarray:
+    cb, sb, cp, sp = np.cos(beam_grid), np.sin(beam_grid), np.cos(platform_grid), np.sin(platform_grid)
+    return {"vertical_line_yaw": lambda: np.stack([cb * cp, cb * sp, sb], -1),
+            "vertical_line_yaw_down": lambda: np.stack([cb * cp, cb * sp, -sb], -1),
+            "horizontal_line_pitch": lambda: np.stack([cb * cp, sb, -cb * sp], -1),
+            "horizontal_line_pitch_up": lambda: np.stack([cb * cp, sb, cb * sp], -1)}[name]()
 
 
-def _direction_models(beam: np.ndarray, platform: np.ndarray) -> dict[str, np.ndarray]:
-    b, p = np.meshgrid(beam, platform, indexing="ij")
-    cb, sb, cp, sp = np.cos(b), np.sin(b), np.cos(p), np.sin(p)
-    return {
-        # vertical line scan rotating about the vertical axis (the seed's Fig. 1)
-        "vertical_line_yaw": np.stack([cb * cp, cb * sp, sb], -1),
-        "vertical_line_yaw_down": np.stack([cb * cp, cb * sp, -sb], -1),
-        # horizontal line scan nodding about y (tilting scanners)
-        "horizontal_line_pitch": np.stack([cb * cp, sb, -cb * sp], -1),
-        "horizontal_line_pitch_up": np.stack([cb * cp, sb, cb * sp], -1),
-    }
+MODELS = ("vertical_line_yaw", "vertical_line_yaw_down", "horizontal_line_pitch", "horizontal_line_pitch_up")
 
 
 def beam_directions(scan: LaserScan) -> tuple[np.ndarray, str]:
     """Unit beam direction of every grid cell (rows, cols, 3), also where there was no return.
 
     The scanner's angle convention is identified from the valid points (several rotating-scanner
-    conventions are tried); if none fits to 0.5 deg, invalid cells take the direction of their
-    nearest valid neighbour (only used to say *why* a pixel has no data).
+    conventions are tried on a sample); if none fits to 0.5 deg, invalid cells take the direction
+    of their nearest valid neighbour (only used to say *why* a pixel has no data).
     """
     valid = scan.valid & np.isfinite(scan.points).all(-1)
-    if not valid.any():
-        return _direction_models(scan.beam_angles, scan.platform_angles)["vertical_line_yaw"], "none"
-    P = scan.points[valid]
-    dv = P / np.linalg.norm(P, axis=1, keepdims=True)
-    best, best_err = None, np.inf
-    for name, D in _direction_models(scan.beam_angles, scan.platform_angles).items():
-        if D.shape[:2] != valid.shape:
-            continue
-        err = float(np.median(np.arccos(np.clip(np.sum(D[valid] * dv, 1), -1, 1))))
-        if err < best_err:
-            best, best_err = (D, name), err
-    if best is not None and best_err < np.deg2rad(0.5):
-        return best
+    R, C = valid.shape
+    beam, plat = np.asarray(scan.beam_angles, float), np.asarray(scan.platform_angles, float)
+    if len(beam) != R or len(plat) != C:
+        best_name, best_err = None, np.inf
+    else:
+        vi, vj = np.nonzero(valid)
+        if len(vi) == 0:
+            b, p = np.meshgrid(beam, plat, indexing="ij")
+            return _model_directions("vertical_line_yaw", b, p), "none"
+        sel = np.random.default_rng(0).choice(len(vi), min(2000, len(vi)), replace=False)
+        Ps = scan.points[vi[sel], vj[sel]]
+        dv = Ps / np.linalg.norm(Ps, axis=1, keepdims=True)
+        best_name, best_err = None, np.inf
+        for name in MODELS:
+            D = _model_directions(name, beam[vi[sel]], plat[vj[sel]])
+            err = float(np.median(np.arccos(np.clip(np.sum(D * dv, 1), -1, 1))))
+            if err < best_err:
+                best_name, best_err = name, err
+    if best_name is not None and best_err < np.deg2rad(0.5):
+        b, p = np.meshgrid(beam, plat, indexing="ij")
+        return _model_directions(best_name, b, p), best_name
     from scipy.ndimage import distance_transform_edt
 
     D = np.zeros(valid.shape + (3,))
-    D[valid] = dv
+    P = scan.points[valid]
+    D[valid] = P / np.linalg.norm(P, axis=1, keepdims=True)
     _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
     return D[ii, jj], "nearest_valid"
 
@@ -264,68 +265,100 @@ def laser_normals(scan: LaserScan, window: int = 3, jump_factor: float = 10.0,
     """Per-point normals (rows, cols, 3) in the laser frame, oriented toward the scanner; nan where
     invalid or fewer than 4 usable neighbours.
 
-    Two PCA passes over the (2*window+1)^2 grid neighbourhood: the first skips neighbours across a
-    range jump, the second also those farther than ``plane_tolerance`` from the first plane, so a
-    normal next to a crease (box edge) is fitted to its own face, not averaged across the corner.
+    PCA over the (2*window+1)^2 grid neighbourhood. Fast path: box-filtered moments (OpenCV) for
+    every cell. Cells whose neighbourhood spans a range jump or is not planar (a crease such as a
+    box edge) are refitted exactly: neighbours across a jump are skipped, then those farther than
+    ``plane_tolerance`` from the first plane, so such a normal is fitted to its own face.
     """
-    P = np.where(scan.valid[..., None], scan.points, np.nan).astype(np.float64)
-    r = np.linalg.norm(P, axis=-1)
+    valid = scan.valid & np.isfinite(scan.points).all(-1)
+    R, C = valid.shape
+    out = np.full((R, C, 3), np.nan)
+    if not valid.any():
+        return out
+    P = np.where(valid[..., None], scan.points, 0.0).astype(np.float64)
+    r = np.where(valid, np.linalg.norm(P, axis=-1), np.nan)
     step = _angular_step(scan)
-    n1 = _pca_normals(P, r, window, jump_factor * step, None, plane_tolerance)
-    n2 = _pca_normals(P, r, window, jump_factor * step, n1, plane_tolerance)
-    return np.where(np.isfinite(n2), n2, n1)
+    k = 2 * window + 1
+    m = valid.astype(np.float64)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, cv2.CV_64F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    # moments about a per-cell reference (the cell itself) to keep float64 well conditioned:
+    # use the global centroid shift only (box filters cannot centre per cell)
+    c0 = P[valid].mean(axis=0)
+    x, y, z = (P[..., 0] - c0[0]) * m, (P[..., 1] - c0[1]) * m, (P[..., 2] - c0[2]) * m
+    n = box(m)
+    sx, sy, sz = box(x), box(y), box(z)
+    sxx, sxy, sxz, syy, syz, szz = box(x * x), box(x * y), box(x * z), box(y * y), box(y * z), box(z * z)
+    ok = valid & (n >= 4)
+    nn = np.maximum(n, 1.0)
+    mx, my, mz = sx / nn, sy / nn, sz / nn
+    a, b, c = sxx / nn - mx * mx, sxy / nn - mx * my, sxz / nn - mx * mz
+    d, e, f = syy / nn - my * my, syz / nn - my * mz, szz / nn - mz * mz
+    nrm, lam = _smallest_eigvec(a[ok], b[ok], c[ok], d[ok], e[ok], f[ok], return_value=True)
+    out[ok] = nrm
+    # suspects: a range jump inside the window, or a non-planar neighbourhood
+    r0 = np.where(valid, r, 0.0).astype(np.float32)
+    r1 = np.where(valid, r, 1e9).astype(np.float32)
+    kern = np.ones((k, k), np.uint8)
+    spread = cv2.dilate(r0, kern) - cv2.erode(r1, kern)
+    lim = np.maximum(0.01, jump_factor * np.nan_to_num(r) * step * window)
+    suspect = np.zeros((R, C), bool)
+    suspect[ok] = lam > (plane_tolerance / 2.5) ** 2
+    suspect |= valid & (spread > lim)
+    ii, jj = np.nonzero(suspect)
+    if len(ii):
+        Pn = np.where(valid[..., None], scan.points, np.nan).astype(np.float64)
+        n1 = _pca_subset(Pn, r, ii, jj, window, jump_factor * step, None, plane_tolerance)
+        n2 = _pca_subset(Pn, r, ii, jj, window, jump_factor * step, n1, plane_tolerance)
+        out[ii, jj] = np.where(np.isfinite(n2), n2, n1)
+    flip = np.einsum("ijk,ijk->ij", np.nan_to_num(out), P) > 0  # face the scanner at the origin
+    out[flip] *= -1
+    return out
 
 
-def _pca_normals(P, r, window, jump_per_step, n_prev, tau) -> np.ndarray:
+def _pca_subset(P, r, ii, jj, window, jump_per_step, n_prev, tau) -> np.ndarray:
+    """Exact gated PCA normals for the cells (ii, jj) (see laser_normals)."""
     R, C = r.shape
+    S = len(ii)
     Pp = np.pad(P, ((window, window), (window, window), (0, 0)), constant_values=np.nan)
     rp = np.pad(r, window, constant_values=np.nan)
-    # sums of centred coordinates and their products (6 unique second moments)
-    s = [np.zeros((R, C)) for _ in range(9)]
-    n = np.zeros((R, C))
-    rstep = r * jump_per_step
+    Pc = P[ii, jj]
+    rc = r[ii, jj]
+    s = [np.zeros(S) for _ in range(9)]
+    n = np.ones(S)  # the centre point itself
+    rstep = rc * jump_per_step
     for di in range(-window, window + 1):
         for dj in range(-window, window + 1):
             if di == 0 and dj == 0:
                 continue
-            Q = Pp[window + di:window + di + R, window + dj:window + dj + C]
-            rq = rp[window + di:window + di + R, window + dj:window + dj + C]
+            Q = Pp[ii + window + di, jj + window + dj]
+            rq = rp[ii + window + di, jj + window + dj]
             lim = np.maximum(0.01, rstep * max(abs(di), abs(dj)))
-            dx = Q[..., 0] - P[..., 0]
-            dy = Q[..., 1] - P[..., 1]
-            dz = Q[..., 2] - P[..., 2]
+            D = Q - Pc
             with np.errstate(invalid="ignore"):
-                use = np.abs(rq - r) < lim  # False where either is nan
+                use = np.abs(rq - rc) < lim  # False where either is nan
                 if n_prev is not None:
-                    use &= np.abs(dx * n_prev[..., 0] + dy * n_prev[..., 1] + dz * n_prev[..., 2]) < tau
-            dx = np.where(use, dx, 0.0)
-            dy = np.where(use, dy, 0.0)
-            dz = np.where(use, dz, 0.0)
+                    use &= np.abs(np.einsum("ij,ij->i", D, n_prev)) < tau
+            D = np.where(use[:, None], D, 0.0)
+            dx, dy, dz = D[:, 0], D[:, 1], D[:, 2]
             s[0] += dx; s[1] += dy; s[2] += dz
             s[3] += dx * dx; s[4] += dx * dy; s[5] += dx * dz
             s[6] += dy * dy; s[7] += dy * dz; s[8] += dz * dz
             n += use
-    n += 1.0  # the centre point itself (all deltas zero)
-    ok = np.isfinite(r) & (n >= 4)
-    out = np.full((R, C, 3), np.nan)
+    out = np.full((S, 3), np.nan)
+    ok = np.isfinite(rc) & (n >= 4)
     if not ok.any():
         return out
     k = n[ok]
     mx, my, mz = s[0][ok] / k, s[1][ok] / k, s[2][ok] / k
-    a = s[3][ok] / k - mx * mx
-    b = s[4][ok] / k - mx * my
-    c = s[5][ok] / k - mx * mz
-    d = s[6][ok] / k - my * my
-    e = s[7][ok] / k - my * mz
-    f = s[8][ok] / k - mz * mz
-    nrm = _smallest_eigvec(a, b, c, d, e, f)
-    flip = np.sum(nrm * P[ok], axis=1) > 0  # must face the scanner at the origin
-    nrm[flip] *= -1
-    out[ok] = nrm
+    out[ok] = _smallest_eigvec(s[3][ok] / k - mx * mx, s[4][ok] / k - mx * my, s[5][ok] / k - mx * mz,
+                               s[6][ok] / k - my * my, s[7][ok] / k - my * mz, s[8][ok] / k - mz * mz)
     return out
 
 
-def _smallest_eigvec(a, b, c, d, e, f) -> np.ndarray:
+def _smallest_eigvec(a, b, c, d, e, f, return_value: bool = False):
     """Eigenvector of the smallest eigenvalue of symmetric [[a b c][b d e][c e f]], vectorised
     (closed-form eigenvalue, then the best-conditioned cross product of rows of A - lambda I)."""
     q = (a + d + f) / 3.0
@@ -348,7 +381,7 @@ def _smallest_eigvec(a, b, c, d, e, f) -> np.ndarray:
     out = np.full(v.shape, np.nan)
     good = ln > 1e-30
     out[good] = v[good] / ln[good, None]
-    return out
+    return (out, lam) if return_value else out
 
 
 def _angular_step(scan: LaserScan) -> float:
@@ -479,15 +512,15 @@ def fuse(scan: LaserScan, image: np.ndarray, intrinsics: CameraIntrinsics, T_cam
     grey = _grey(image)
 
     if method == "seed":
-        pts_img, nrm_img, status, depth_img = _splat(P_c, N_c, intrinsics, W, H)
+        pts_img, nrm_img, status, depth_img, uv_all = _splat(P_c, N_c, intrinsics, W, H)
     else:
-        pts_img, nrm_img, status, depth_img = _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser,
+        pts_img, nrm_img, status, depth_img, uv_all = _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser,
                                                    intrinsics, W, H, grey, dark_threshold, jump_factor)
 
     # colour each valid laser point from the pixel it projects to, if the camera sees it
     vp = valid.reshape(-1)
     Pv = P_c[vp]
-    uv = intrinsics.project(Pv)
+    uv = uv_all[vp]  # projected once, in the rasteriser
     with np.errstate(invalid="ignore"):
         iu = np.round(uv[:, 0])
         iv = np.round(uv[:, 1])
@@ -525,7 +558,7 @@ def _splat(P_c, N_c, intr, W, H):
     pts[pw] = P_c[win]
     nrm[pw] = N_c[win]
     status = np.where(np.isfinite(pts[:, 0]), PixelStatus.OK, PixelStatus.NO_RETURN).astype(np.uint8)
-    return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), zbuf
+    return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), zbuf, uv
 
 
 def _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser, intr, W, H, grey, dark_threshold, jump_factor):
@@ -593,7 +626,7 @@ def _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser, intr, W, H, grey, dark_thr
     status[bad] = PixelStatus.EDGE
     pts[bad] = np.nan
     depth = np.where(surf & ~bad, depth, np.inf)
-    return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), depth
+    return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), depth, uv
 
 
 def T_base_camera_from(T_base_laser: np.ndarray, T_camera_laser: np.ndarray) -> np.ndarray:

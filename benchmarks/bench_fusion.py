@@ -1,0 +1,159 @@
+"""Benchmark: laser-camera fusion, ours (mesh rasterisation) vs the seed's point splat vs a naive
+per-point loop, on ~120k laser points; accuracy against ground truth. Prints JSON.
+
+Goal (issue 5): scan + fuse <= 1 s for 120k points. Two scenes:
+  * analytic: tests/fusion_synth.py (exact truth, independent of the sim's render path);
+  * sim: the demo cell's rotating laser (primitives.sim.laser, 241 x 501 beams) and mast camera,
+    mounts as after calibration; truth by ray-casting the camera's pixels into the scene.
+Times are the median of several runs, wall clock and process CPU (the machine is shared: CPU time
+is the steadier figure). The camera render is timed apart: it stands in for a real camera.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
+
+from aimm.fusion import PixelStatus, fuse  # noqa: E402
+from aimm.geometry.transforms import invert, transform_points  # noqa: E402
+
+REPEATS = 3
+
+
+def timed(fn, repeats=REPEATS):
+    walls, cpus, out = [], [], None
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    return out, float(np.median(walls)), float(np.median(cpus))
+
+
+def naive_loop(scan, image, intr, T_camera_laser, n_sub=4000):
+    """Baseline: per point, cv2.projectPoints + nearest-pixel z-buffer in Python (the obvious
+    first implementation). Run on a subset and extrapolated to the full scan."""
+    P = scan.points[scan.valid]
+    sel = np.random.default_rng(0).choice(len(P), min(n_sub, len(P)), replace=False)
+    rvec, _ = cv2.Rodrigues(T_camera_laser[:3, :3])
+    tvec = T_camera_laser[:3, 3]
+    H, W = image.shape[:2]
+    zbuf = {}
+    t0 = time.perf_counter()
+    for i in sel:
+        p = P[i]
+        pc = T_camera_laser[:3, :3] @ p + tvec
+        if pc[2] <= 0:
+            continue
+        uv, _ = cv2.projectPoints(p.reshape(1, 1, 3), rvec, tvec, intr.K, intr.D)
+        u, v = int(round(uv[0, 0, 0])), int(round(uv[0, 0, 1])
+                                             )
+        if 0 <= u < W and 0 <= v < H:
+            if pc[2] < zbuf.get((u, v), (np.inf,))[0]:
+                zbuf[(u, v)] = (pc[2], image[v, u])
+    dt = time.perf_counter() - t0
+    return dt * scan.valid.sum() / len(sel)
+
+
+def accuracy(f, true_pts, true_nrm):
+    ok = f.status == PixelStatus.OK
+    has = ok & np.isfinite(true_pts[..., 0])
+    err = np.linalg.norm(f.points[has] - true_pts[has], axis=1)
+    cosang = np.clip(np.sum(f.normals[has] * true_nrm[has], axis=1), -1, 1)
+    ang = np.degrees(np.arccos(np.abs(cosang)))
+    return {"coverage": round(float(ok.mean()), 4),
+            "point_err_median_mm": round(1000 * float(np.median(err)), 3),
+            "point_err_p95_mm": round(1000 * float(np.percentile(err, 95)), 3),
+            "normal_err_median_deg": round(float(np.nanmedian(ang)), 2),
+            "normal_err_p90_deg": round(float(np.nanpercentile(ang, 90)), 2)}
+
+
+def bench_analytic():
+    import fusion_synth as fs
+
+    scan = fs.make_scan(seed=11)
+    intr = fs.make_camera()
+    T = fs.default_T_camera_laser()
+    img, tp, tn, _ = fs.render(intr, T)
+    fuse(scan, img, intr, T)  # warm-up (imports, caches)
+    f_mesh, w_mesh, c_mesh = timed(lambda: fuse(scan, img, intr, T))
+    f_seed, w_seed, c_seed = timed(lambda: fuse(scan, img, intr, T, method="seed"))
+    naive = naive_loop(scan, img, intr, T)
+    return {"laser_points": int(scan.valid.size), "valid_points": int(scan.valid.sum()),
+            "image": [intr.width, intr.height],
+            "ours_mesh": {"fuse_s": round(w_mesh, 3), "fuse_cpu_s": round(c_mesh, 3), **accuracy(f_mesh, tp, tn),
+                          "status_px": f_mesh.status_counts()},
+            "seed_splat": {"fuse_s": round(w_seed, 3), "fuse_cpu_s": round(c_seed, 3), **accuracy(f_seed, tp, tn)},
+            "naive_per_point_loop": {"fuse_s_extrapolated": round(naive, 3),
+                                     "note": "cv2.projectPoints per point + dict z-buffer, colour only"}}
+
+
+def bench_sim():
+    from fused_path_sim import calibrated_cell
+
+    from primitives.sim.laser import scan_laser
+    from primitives.sim.raycast import cast
+
+    cell = calibrated_cell(seed=3, residual=0.0)
+    try:
+        world = cell.world
+        laser, cam = cell.lasers["laser"], cell.cameras["rgbd"]
+        T_base_laser, T_base_cam = cell.T_base_sensor("laser"), cell.T_base_sensor("rgbd")
+        T_cl = invert(T_base_cam) @ T_base_laser
+        scan, w_scan, c_scan = timed(laser.scan)
+        frame, w_cap, _ = timed(cam.capture, 1)
+        img = frame.color
+        intr = frame.intrinsics
+        fuse(scan, img, intr, T_cl, T_base_camera=T_base_cam)
+        f, w_fuse, c_fuse = timed(lambda: fuse(scan, img, intr, T_cl, T_base_camera=T_base_cam))
+        fs_seed, w_seed, c_seed = timed(lambda: fuse(scan, img, intr, T_cl, method="seed"))
+        # truth: cast every pixel's ray from the TRUE camera pose
+        T_world_cam = world.T_world_base() @ T_base_cam
+        H, W = intr.height, intr.width
+        uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+        rays = intr.rays(np.stack([uu.ravel(), vv.ravel()], 1))
+        hits = cast(world.scene, T_world_cam[:3, 3], rays @ T_world_cam[:3, :3].T)
+        tp_w = np.where(np.isfinite(hits.t)[:, None], hits.points, np.nan)
+        tp = transform_points(invert(T_world_cam), tp_w).reshape(H, W, 3)
+        tn = (hits.normal @ T_world_cam[:3, :3]).reshape(H, W, 3)
+        naive = naive_loop(scan, img, intr, T_cl)
+        with tempfile.TemporaryDirectory() as d:
+            _, w_ply, _ = timed(lambda: f.write_ply(Path(d) / "cloud.ply"), 1)
+            ply_bytes = (Path(d) / "cloud.ply").stat().st_size
+        total = w_scan + w_fuse
+        return {"laser_points": int(scan.valid.size), "valid_points": int(scan.valid.sum()),
+                "scan_s": round(w_scan, 3), "scan_cpu_s": round(c_scan, 3),
+                "camera_render_s": round(w_cap, 3),
+                "ours_mesh": {"fuse_s": round(w_fuse, 3), "fuse_cpu_s": round(c_fuse, 3),
+                              "scan_plus_fuse_s": round(total, 3),
+                              "scan_plus_fuse_cpu_s": round(c_scan + c_fuse, 3),
+                              **accuracy(f, tp, tn), "status_px": f.status_counts()},
+                "seed_splat": {"fuse_s": round(w_seed, 3), "fuse_cpu_s": round(c_seed, 3),
+                               "scan_plus_fuse_s": round(w_scan + w_seed, 3), **accuracy(fs_seed, tp, tn)},
+                "naive_per_point_loop": {"fuse_s_extrapolated": round(naive, 3),
+                                         "scan_plus_fuse_s": round(w_scan + naive, 3)},
+                "ply_export": {"s": round(w_ply, 3), "bytes": int(ply_bytes), "points": len(f.cloud_points)},
+                "goal_scan_plus_fuse_le_1s": bool(total <= 1.0),
+                "goal_scan_plus_fuse_cpu_le_1s": bool(c_scan + c_fuse <= 1.0)}
+    finally:
+        cell.close()
+
+
+def main() -> int:
+    out = {"benchmark": "fusion", "repeats": REPEATS, "analytic": bench_analytic(), "sim": bench_sim()}
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
