@@ -225,3 +225,31 @@ def test_zoom_camera_focal_grows_and_table_interpolates():
     mid = interpolate_intrinsics(table, 6000)
     assert mid.fx == pytest.approx(lens.intrinsics(6000).fx, rel=1e-9)  # log-linear focal exact
     assert np.allclose(mid.D[:2], lens.intrinsics(6000).D[:2], atol=0.01)
+
+
+def test_fast_caster_matches_reference_on_mixed_scene():
+    from primitives.sim.raycast import cast, cast_naive
+    from primitives.sim.scene import Cylinder, Sphere
+
+    rng = np.random.default_rng(21)
+    s = wall_scene(3.0)
+    img, _ = qr_texture("X")
+    s.add(Plane("tex", make_T(rot_x(np.pi) @ rot_y(0.3), [-0.2, 0.1, 1.5]), Material(texture=img),
+                size=(0.3, 0.3)))
+    s.add(Box("box", make_T(rot_y(0.5) @ rot_x(0.2), [0.3, -0.1, 1.2]), Material((20, 90, 160)),
+              size=(0.2, 0.3, 0.1)))
+    s.add(Cylinder("cyl", make_T(rot_x(1.0), [0.0, 0.3, 1.0]), Material((0, 200, 0)), radius=0.06,
+                   height=0.2))
+    s.add(Sphere("ball", make_T(t=[-0.3, -0.25, 0.9]), Material((200, 0, 0)), radius=0.07))
+    s.add(Box("around", make_T(t=[0, 0, 0]), Material((90, 90, 90)), size=(0.1, 0.1, 0.1)))  # origin inside
+    d = rng.normal(size=(20000, 3)) * [0.4, 0.4, 1.0]
+    d[:, 2] = np.abs(d[:, 2])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    a = cast_naive(s, np.zeros(3), d, pixel_angle=1e-3)
+    b = cast(s, np.zeros(3), d, pixel_angle=1e-3)
+    assert np.array_equal(a.obj_index, b.obj_index)
+    m = a.hit
+    assert np.allclose(a.t[m], b.t[m], atol=1e-9)
+    assert np.allclose(a.normal[m], b.normal[m], atol=1e-6)
+    assert np.allclose(a.color[m], b.color[m], atol=1e-3)
+    assert np.allclose(a.reflectivity[m], b.reflectivity[m], atol=1e-6)

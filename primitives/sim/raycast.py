@@ -634,14 +634,14 @@ def trace_shared(scene: Scene, T_ray_objs: list[np.ndarray], origin: np.ndarray,
     for i in range(3):
         normal[i] = ntab[:, i].astype(dt)[key]
     ok_obj = np.where(best_obj >= 0, best_obj, nobj)
-    color = ctab[ok_obj]
-    refl = rtab.astype(dt)[ok_obj]
+    color = np.take(ctab, ok_obj, axis=0)
+    refl = np.take(rtab.astype(dt), ok_obj)
     for k in per_pixel:
         idx = cand_of[k]
         if idx is None:
             w = np.flatnonzero(best_obj == k)
         else:
-            w = np.unique(idx[best_obj[idx] == k])
+            w = idx[best_obj[idx] == k]  # duplicates (padded tiles) write equal values
         if w.size == 0:
             continue
         obj = scene.objects[k]

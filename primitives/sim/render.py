@@ -111,6 +111,15 @@ def _camera_bundle(intr: CameraIntrinsics) -> CameraRays:
     return cr
 
 
+def gaussian_noise(rng: np.random.Generator, shape: tuple[int, ...], sigma: float) -> np.ndarray:
+    """float32 N(0, sigma^2) noise. Drawn by OpenCV's (thread-local) generator seeded from
+    ``rng`` — deterministic per seed and ~4x faster than numpy's for image-sized draws."""
+    buf = np.empty((int(np.prod(shape[:-1])) if len(shape) > 1 else 1, shape[-1]), np.float32)
+    cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+    cv2.randn(buf, 0.0, float(sigma))
+    return buf.reshape(shape)
+
+
 def _cast_camera(scene: Scene, T_world_cam: np.ndarray, intr: CameraIntrinsics,
                  ignore: frozenset[str] = frozenset()) -> tuple[SoAHits, CameraRays]:
     """Cast every pixel's ray; results in the camera optical frame (objects are moved into the
@@ -130,12 +139,18 @@ def _shade(hits: SoAHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: C
     gain = (cm.ambient + cm.diffuse * np.clip(lam, 0.0, 1.0)).astype(np.float32)
     img = hits.color * gain[:, None]
     img[hits.obj < 0] = np.asarray(cm.background, dtype=np.float32)
-    img = img.reshape(intr.height, intr.width, 3)
+    # 8-bit from here on, as the sensor's ADC output: saturating round (values are >= 0), optics
+    # blur, then integer-rounded gaussian noise added with saturation
+    u8 = cv2.convertScaleAbs(img.reshape(intr.height, intr.width, 3))
     if cm.blur_sigma > 0:
-        img = cv2.GaussianBlur(img, (0, 0), cm.blur_sigma)
+        u8 = cv2.GaussianBlur(u8, (0, 0), cm.blur_sigma)
     if cm.noise_sigma > 0:
-        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cm.noise_sigma)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        flat = u8.reshape(intr.height, intr.width * 3)
+        noise = np.empty(flat.shape, np.int16)
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        cv2.randn(noise, 0.0, float(cm.noise_sigma))
+        u8 = cv2.add(flat, noise, dtype=cv2.CV_8U).reshape(intr.height, intr.width, 3)
+    return u8
 
 
 def render_color(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
@@ -211,7 +226,7 @@ def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx
     with np.errstate(divide="ignore", invalid="ignore"):
         d = fb / zz
         if m.k_sigma > 0:
-            d += rng.standard_normal(z.shape, dtype=np.float32) * np.float32(m.k_sigma * fb)
+            d += gaussian_noise(rng, z.shape, m.k_sigma * fb)
         q = np.float32(1.0 / m.subpixel)
         dq = np.round(d * q) / q
         zq = fb / dq
