@@ -9,8 +9,16 @@ between (a "mixed pixel"), the classic artefact of time-of-flight scanners at ob
 
 Laser frame (REP 103): x forward (platform angle 0, beam angle 0), y left, z up. Platform angle
 alpha rotates about z, beam angle beta is the elevation within the scan line:
-d = (cos b cos a, cos b sin a, sin b). LaserScan rows = beams (top to bottom), cols = platform
-steps (left to right seen from behind, i.e. alpha decreasing... see ``platform_angles``).
+d = (cos b cos a, cos b sin a, sin b). LaserScan rows = beams (top to bottom, beta decreasing),
+cols = platform steps (left to right seen from behind the scanner, alpha decreasing), so the
+(rows, cols) grid reads like an image of the scene.
+
+Footprint: ``footprint_rays`` sub-rays (centre + a ring at 0.7 x the beam radius) are cast and
+their ranges averaged weighted by returned energy (reflectivity x |cos incidence|). With
+``adaptive_footprint`` the ring is cast only where a neighbouring beam differs in range or
+energy: the footprint (divergence 3 mrad) is narrower than the beam spacing (3.1-4.4 mrad), so
+an edge inside it also shows between neighbours; the result agrees with casting every ring ray
+(tested), at a third of the cost.
 """
 
 from __future__ import annotations
