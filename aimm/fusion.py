@@ -400,6 +400,10 @@ def _max3(A: np.ndarray) -> np.ndarray:
     return np.maximum(np.maximum(A[:, 0], A[:, 1]), A[:, 2])
 
 
+# candidate-pixel block sizes: a triangle's bounding box is padded up to the next class
+_SIZE_CLASSES = np.array([1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 24, 32, 48, 64])
+
+
 def _rasterize(u: np.ndarray, v: np.ndarray, z: np.ndarray, tris: np.ndarray, key_offset: np.ndarray,
                W: int, H: int, max_px: int = 64):
     """Z-buffered rasterisation of triangles given projected vertices.
@@ -424,8 +428,8 @@ def _rasterize(u: np.ndarray, v: np.ndarray, z: np.ndarray, tris: np.ndarray, ke
     den = (V[:, 1] - V[:, 2]) * (U[:, 0] - U[:, 2]) + (U[:, 2] - U[:, 1]) * (V[:, 0] - V[:, 2])
     ok &= np.abs(den) > 1e-9
     idx = np.nonzero(ok)[0]
-    cw = 1 << np.ceil(np.log2(w[idx])).astype(int)
-    ch = 1 << np.ceil(np.log2(h[idx])).astype(int)
+    cw = _SIZE_CLASSES[np.searchsorted(_SIZE_CLASSES, w[idx])]
+    ch = _SIZE_CLASSES[np.searchsorted(_SIZE_CLASSES, h[idx])]
     pix_all, key_all, tri_all, b_all = [], [], [], []
     cls = cw * 1024 + ch
     for c in np.unique(cls):
