@@ -132,6 +132,7 @@ class Runner:
         self._step_t0 = 0.0
         self.log: RunLog | None = None
         self._current_skill: Skill | None = None
+        self._waiting_operator = False
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunSummary:
@@ -155,6 +156,9 @@ class Runner:
         ctx.on_progress = self._progress
         ctx.control.poll = self._poll_control
         ctx.control.on_pause = self._on_pause
+        real_operator = ctx.operator
+        if real_operator is not None:
+            ctx.operator = _WatchedOperator(real_operator, self)
         self.log.write("run_start", task=self.task.name, file=str(self.task.path),
                        sha256=self.task.sha256, dry_run=self.dry_run, pid=os.getpid(),
                        cell=getattr(ctx.cell, "name", None),
@@ -198,6 +202,7 @@ class Runner:
             self.log.close()
             ctx.on_event = ctx.on_progress = None
             ctx.control.poll = ctx.control.on_pause = None
+            ctx.operator = real_operator
         return self.summary
 
     # ------------------------------------------------------------------ resume
@@ -336,7 +341,13 @@ class Runner:
                     continue
                 decision = of.then
                 if decision == "call_operator":
-                    decision, params = self._ask_operator(step, skill, f, params)
+                    try:
+                        decision, params = self._ask_operator(step, skill, f, params)
+                    except KeyboardInterrupt:
+                        c = SkillFailure(Category.CANCELLED, "task.cancelled",
+                                         "stopped while waiting for the operator")
+                        self._end(step, stats, start_seq, "cancelled", t0, s0, c, attempt)
+                        raise _Abort(c, "stopped", step) from None
                     if decision == "retry":
                         attempt += 1
                         stats.retries += 1
@@ -544,6 +555,8 @@ class Runner:
             if self._sigint_count > 1:
                 raise KeyboardInterrupt
             self._stop_now("interrupted (Ctrl-C again to abort at once)")
+            if self._waiting_operator:
+                raise KeyboardInterrupt  # a prompt blocked in read() would never see the flag
 
         handlers = {signal.SIGINT: on_int,
                     signal.SIGUSR1: lambda s, f: self.ctx.control.request_pause(),
@@ -563,6 +576,28 @@ class Runner:
                 signal.signal(sig, h)
             except (ValueError, OSError):
                 pass
+
+
+class _WatchedOperator:
+    """Wraps the operator input so Ctrl-C can interrupt a question blocked on the terminal."""
+
+    def __init__(self, inner: Any, runner: Runner) -> None:
+        self._inner = inner
+        self._runner = runner
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._inner, name)
+        if not callable(attr) or name not in ("confirm", "choose", "enter", "guide"):
+            return attr
+
+        def call(*a: Any, **kw: Any) -> Any:
+            self._runner._waiting_operator = True
+            try:
+                return attr(*a, **kw)
+            finally:
+                self._runner._waiting_operator = False
+
+        return call
 
 
 def print_summary(summary: RunSummary, console: Any = None) -> None:

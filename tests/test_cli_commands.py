@@ -67,20 +67,21 @@ def test_skills_schema_taught_json(tmp_path: Path, capsys) -> None:
     assert store.load("home").params["pose"][2] == 0.3
 
 
-def test_one_line_errors(tmp_path: Path) -> None:
+def test_one_line_errors(tmp_path: Path, capsys) -> None:
     r = aimm("run", str(tmp_path / "nope.yaml"))
     assert r.returncode == 2 and "file not found" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
-    r = aimm("taught", "show", "ghost", "--dir", str(tmp_path))
-    assert r.returncode == 1 and r.stderr.startswith("aimm: error: no taught instance 'ghost'")
+    assert main(["taught", "show", "ghost", "--dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("aimm: error: no taught instance 'ghost'") and err.count("\n") == 1
 
 
-def test_demo_runs_and_prints_summary(tmp_path: Path) -> None:
+def test_demo_runs_and_prints_summary(tmp_path: Path, capsys) -> None:
     r = aimm("demo", "--log-dir", str(tmp_path / "runs"))
     assert r.returncode == 0, r.stderr
     assert "pick_and_place: completed" in r.stdout and "cycle time" in r.stdout
-    r = aimm("demo", "--json", "--quiet", "--log-dir", str(tmp_path / "runs"))
-    d = json.loads(r.stdout)
+    assert main(["demo", "--json", "--quiet", "--log-dir", str(tmp_path / "runs")]) == 0
+    d = json.loads(capsys.readouterr().out)
     assert d["status"] == "completed" and d["successes"] == 8 and d["failures"] == 0
     assert d["sim_cycle_time_s"] > 5.0  # real motion durations, in sim time
 

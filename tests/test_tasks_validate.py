@@ -77,17 +77,18 @@ def test_every_problem_with_file_line_col(folder: Path) -> None:
     assert "move_to" in got[0] and "pick" in got[0]  # the list of known skills
 
 
-def test_cli_validate_exit_code_and_runs_nothing(folder: Path) -> None:
+def test_cli_validate_exit_code_and_runs_nothing(folder: Path, capsys) -> None:
     r = subprocess.run([sys.executable, "-m", "aimm", "validate", str(folder / "bad.yaml")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 11 and all("bad.yaml:" in ln or "badpick.yaml:" in ln for ln in lines)
     assert "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "aimm", "validate", "--json",
-                        str(folder / "bad.yaml")], capture_output=True, text=True, timeout=60)
-    data = json.loads(r.stdout)
-    assert r.returncode == 2 and not data["ok"] and len(data["problems"]) == 11
+    from aimm.cli import main
+
+    assert main(["validate", "--json", str(folder / "bad.yaml")]) == 2
+    data = json.loads(capsys.readouterr().out)
+    assert not data["ok"] and len(data["problems"]) == 11
     assert {"file", "line", "col", "message"} <= set(data["problems"][0])
 
 

@@ -76,3 +76,38 @@ def test_teach_by_jog_keys_in_a_pty_then_run(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert d["status"] == "completed" and d["steps"][0]["ok"] == 1
+
+
+def test_ctrl_c_at_an_operator_prompt_stops_and_resume_continues(tmp_path: Path) -> None:
+    """A real process on a pty: Ctrl-C while the task waits for the operator stops it safely;
+    `aimm run --resume` asks again (the interrupted step) and finishes without redoing step 1."""
+    cell = mini_cell(tmp_path)
+    (tmp_path / "taught").mkdir()
+    (tmp_path / "taught" / "home.yaml").write_text(
+        "skill: move_to\nschema_version: 1\nparams:\n  pose: [0.3, -0.1, 0.3, 3.14159, 0, 0]\n")
+    task = tmp_path / "ask.yaml"
+    task.write_text("task: ask\ntaught: taught\nsteps:\n  - {skill: move_to, use: home}\n"
+                    "  - {id: ask, skill: operator_confirm, with: {prompt: \"Parts loaded?\"}}\n"
+                    "  - {id: again, skill: move_to, use: home, with: {motion: linear}}\n")
+    base = ["-m", "aimm", "run", str(task), "--cell", str(cell), "--log-dir",
+            str(tmp_path / "runs")]
+    child = pexpect.spawn(sys.executable, base, encoding="utf-8", timeout=30)
+    child.expect(r"Parts loaded\? \[y/n\]")
+    child.sendintr()
+    child.expect("stopping safely")
+    child.expect(r"stopped safely at step 'ask'; resume with")
+    child.expect(pexpect.EOF)
+    child.close()
+    assert child.exitstatus == 130
+    child = pexpect.spawn(sys.executable, base + ["--resume"], encoding="utf-8", timeout=30)
+    child.expect("resuming 'ask' at step 'ask'")
+    child.expect(r"Parts loaded\? \[y/n\]")
+    child.sendline("y")
+    child.expect("ask: completed")
+    child.expect(pexpect.EOF)
+    child.close()
+    assert child.exitstatus == 0
+    log = sorted((tmp_path / "runs").glob("ask-*.run.jsonl"))[-1]
+    started = [json.loads(x)["id"] for x in log.read_text().splitlines()
+               if json.loads(x)["event"] == "step_start"]
+    assert started == ["ask", "again"]  # step 1 not repeated
