@@ -30,7 +30,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 
 from aimm.calibration.board_plane import find_board_planes, select_predicted
 from aimm.calibration.camera_intrinsics import board_object_points, board_pose, find_chessboard
@@ -250,21 +249,90 @@ def _joint_refine(T0: np.ndarray, views: list[ViewObservation], cam: CameraIntri
             out.append((X @ n - n @ tb) / sigma_m)
         return np.concatenate(out)
 
-    m = sum(npnt) + (sum(nc) if fit_boards else 0)
-    S = lil_matrix((m, n_par), dtype=np.int8)
-    row = 0
-    for i in range(k):
-        if fit_boards:
-            S[row:row + nc[i], 6 + 6 * i: 12 + 6 * i] = 1
-            row += nc[i]
-        S[row:row + npnt[i], :6] = 1
-        if fit_boards:
-            S[row:row + npnt[i], 6 + 6 * i: 12 + 6 * i] = 1
-        row += npnt[i]
-    sol = least_squares(res, np.zeros(n_par), jac_sparsity=S if fit_boards else None, loss="soft_l1",
-                        f_scale=2.5, x_scale="jac", method="trf", xtol=1e-10, ftol=1e-10, max_nfev=200)
+    # Each residual row depends on the 6 extrinsic parameters and on its own board's 6, so the
+    # Jacobian is kept as two (rows x 6) blocks, built by forward differences with one
+    # evaluation per board parameter for all boards at once (12 evaluations, not 6 + 6k), and
+    # the normal equations are assembled block by block. Levenberg–Marquardt with IRLS weights of
+    # the soft-L1 loss. (scipy's least_squares spent seconds in SVD/LSMR on a 2-core box.)
+    sizes = [(nc[i] if fit_boards else 0) + npnt[i] for i in range(k)]
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+
+    def blocks(x, f0):
+        Jc = np.zeros((len(f0), 6))
+        Jb = np.zeros((len(f0), 6)) if fit_boards else None
+        h = 1e-7
+        for j in range(6):
+            xp = x.copy()
+            xp[j] += h
+            Jc[:, j] = (res(xp) - f0) / h
+            if fit_boards:
+                xp = x.copy()
+                xp[6 + j::6] += h
+                Jb[:, j] = (res(xp) - f0) / h
+        return Jc, Jb
+
+    x = _lm(res, blocks, np.zeros(n_par), bounds, fit_boards, f_scale=2.5)
+
+    class _Sol:
+        pass
+
+    sol = _Sol()
+    sol.x = x
     R, t, boards = unpack(sol.x)
     return make_T(R, t), [make_T(Rb, tb) for Rb, tb in boards], sol
+
+
+def _soft_l1(r: np.ndarray, f: float) -> tuple[float, np.ndarray]:
+    z = (r / f) ** 2
+    return float(f * f * np.sum(np.sqrt(1 + z) - 1)), 1.0 / np.sqrt(1 + z)
+
+
+def _lm(res, blocks, x0: np.ndarray, bounds: np.ndarray, per_view: bool, f_scale: float,
+        max_iter: int = 60) -> np.ndarray:
+    """Levenberg–Marquardt with IRLS (soft-L1) on a block-structured problem: 6 shared
+    parameters, then 6 per view (rows of view i are ``bounds[i]:bounds[i+1]``)."""
+    x = x0.copy()
+    n = len(x)
+    k = len(bounds) - 1
+    r = res(x)
+    cost, w = _soft_l1(r, f_scale)
+    lam = 1e-3
+    for _ in range(max_iter):
+        Jc, Jb = blocks(x, r)
+        A = np.zeros((n, n))
+        g = np.zeros(n)
+        wc = Jc * w[:, None]
+        A[:6, :6] = wc.T @ Jc
+        g[:6] = wc.T @ r
+        if per_view:
+            for i in range(k):
+                sl = slice(bounds[i], bounds[i + 1])
+                c = slice(6 + 6 * i, 12 + 6 * i)
+                wb = Jb[sl] * w[sl, None]
+                A[c, c] = wb.T @ Jb[sl]
+                A[:6, c] = wc[sl].T @ Jb[sl]
+                A[c, :6] = A[:6, c].T
+                g[c] = wb.T @ r[sl]
+        improved = False
+        for _ in range(10):
+            D = np.diag(np.diag(A)) * lam + np.eye(n) * 1e-12
+            try:
+                dx = -np.linalg.solve(A + D, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            r_new = res(x + dx)
+            cost_new, w_new = _soft_l1(r_new, f_scale)
+            if cost_new < cost:
+                improved = True
+                done = (cost - cost_new) < 1e-12 * max(cost, 1e-300) or np.max(np.abs(dx)) < 1e-12
+                x, r, cost, w = x + dx, r_new, cost_new, w_new
+                lam = max(lam / 3, 1e-9)
+                break
+            lam *= 5
+        if not improved or done:
+            break
+    return x
 
 
 def _robust_sigma(r: np.ndarray, floor: float) -> float:

@@ -1,0 +1,136 @@
+"""Benchmark: laser–camera extrinsics, seed vs point-to-plane vs refined, against ground truth.
+
+Two independent data sources, each written as a dataset folder in the contract layout and
+calibrated through the same public entry point (``calibrate_dataset``):
+  sim    the team's simulator (primitives/sim: ray-cast colour render + rotating-laser model with
+         footprint mixing, dark-texture dropouts, 1 mm resolution), in a cell with back wall,
+         floor, side wall and a board-sized cabinet box behind the board;
+  synth  the independent analytic generator of the tests (tests/test_laser_camera_synth.py).
+Goals (issue 5): 10 views, 1.5 mm range noise: rotation <= 0.1 deg, translation <= 2 mm, <= 5 s.
+
+Run: .venv/bin/python benchmarks/bench_laser_camera.py [--seeds 3] [--views 10] [--source sim,synth]
+Prints one JSON document (per source and method: errors per seed, median, max, time, pass).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from aimm.calibration.laser_camera import calibrate_dataset  # noqa: E402
+from aimm.camera_info import save_camera_info  # noqa: E402
+from aimm.geometry.transforms import invert, make_T, pose_error, rot_x, rot_y  # noqa: E402
+from aimm.pointcloud import save_points  # noqa: E402
+from aimm.yamlio import atomic_write_text, dump_yaml  # noqa: E402
+from test_laser_camera_synth import (default_board, default_camera, sample_board_poses,  # noqa: E402
+                                     true_T_camera_laser, write_dataset)
+
+GOALS = {"rotation_deg": 0.1, "translation_m": 0.002, "time_s": 5.0}
+
+
+def write_sim_dataset(folder: Path, n_views: int, seed: int, range_sigma: float) -> np.ndarray:
+    from primitives.sim.laser import LaserParams, scan_laser
+    from primitives.sim.render import render_color
+    from primitives.sim.scene import Box, Material, Plane, Scene
+    from primitives.sim.textures import checkerboard_texture
+
+    rng = np.random.default_rng(1000 + seed)
+    cam, board = default_camera(), default_board()
+    T_cl = true_T_camera_laser(rng)
+    T_wl = make_T(rot_y(np.deg2rad(5.0)), [0.0, 0.0, 1.2])  # laser 1.2 m up, pitched down 5 deg
+    T_wc = T_wl @ invert(T_cl)
+    poses = sample_board_poses(n_views, rng, cam, board, T_cl)
+    # square and border must be whole texture pixels, or the printed board's scale is off (a 0.2 %
+    # scale error is 3 mm of depth at 1.4 m): 0.045 m squares with a 0.03 m border -> 48 / 32 px
+    sq_px = 48
+    border_px = sq_px * board.border / board.square
+    assert abs(border_px - round(border_px)) < 1e-9, "board border must be whole texture pixels"
+    tex = checkerboard_texture(board.cols, board.rows, sq_px, int(round(border_px)))
+    centre = np.array([(board.cols - 1) * board.square / 2, (board.rows - 1) * board.square / 2, 0.0])
+    face_minus_x = np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])  # plane normal +z -> world -x
+    static = [
+        Plane("back_wall", T_wl @ make_T(face_minus_x, [3.0, 0, 0]), Material((170, 170, 170), 0.8), size=(8.0, 5.0)),
+        Plane("floor", make_T(None, [0, 0, 0.0]), Material((120, 120, 120), 0.6), size=(10.0, 10.0)),
+        Plane("side_wall", T_wl @ make_T(rot_x(-np.pi / 2), [1.5, -1.6, 0]), Material((150, 150, 160), 0.7),
+              size=(4.0, 4.0)),
+        Box("cabinet", T_wl @ make_T(None, [2.2, 0.9, -0.1]), Material((90, 110, 130), 0.7), size=(0.3, 0.40, 0.32)),
+    ]
+    save_camera_info(folder / "intrinsics.yaml", cam)
+    atomic_write_text(folder / "board.yaml", dump_yaml(board.to_dict()))
+    params = LaserParams(range_sigma=range_sigma)
+    for i, T_cb in enumerate(poses):
+        scene = Scene(list(static))
+        # sim plane frame: centred, +z towards the viewer (OpenCV board frame turned about x)
+        scene.add(Plane("board", T_wc @ T_cb @ make_T(rot_x(np.pi), centre),
+                        Material((255, 255, 255), 0.9, texture=tex), size=board.outer_size))
+        cv2.imwrite(str(folder / f"view_{i:02d}.png"), render_color(scene, T_wc, cam, rng))
+        save_points(folder / f"view_{i:02d}.ply", scan_laser(scene, T_wl, params, rng).valid_points())
+    atomic_write_text(folder / "truth.yaml", dump_yaml({"T_camera_laser": T_cl.tolist()}))
+    return T_cl
+
+
+def run(sources: list[str], seeds: int, views: int, noise: float) -> dict:
+    out: dict = {"goals": GOALS, "views": views, "range_sigma_m": noise, "seeds": seeds, "sources": {}}
+    for src in sources:
+        per_method: dict = {m: [] for m in ("seed", "point-to-plane", "refined")}
+        gen_s = []
+        for s in range(seeds):
+            with tempfile.TemporaryDirectory(prefix=f"bench_lc_{src}_") as tmp:
+                folder = Path(tmp)
+                t0 = time.perf_counter()
+                if src == "sim":
+                    T_true = write_sim_dataset(folder, views, s, noise)
+                else:
+                    T_true = write_dataset(folder, n_views=views, seed=500 + s, range_sigma=noise)["T_camera_laser"]
+                gen_s.append(time.perf_counter() - t0)
+                for m in per_method:
+                    c0, w0 = time.process_time(), time.perf_counter()
+                    res = calibrate_dataset(folder, m)
+                    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+                    dt, dr = pose_error(res.T_camera_laser, T_true)
+                    per_method[m].append({"seed": s, "rotation_deg": float(np.degrees(dr)), "translation_m": dt,
+                                          "rms_point_to_plane_m": res.rms_point_to_plane_m,
+                                          "views_used": len(res.views_used), "wall_s": wall, "cpu_s": cpu})
+        summary = {}
+        for m, rows in per_method.items():
+            rot = [r["rotation_deg"] for r in rows]
+            tr = [r["translation_m"] for r in rows]
+            wall = [r["wall_s"] for r in rows]
+            cpu = [r["cpu_s"] for r in rows]
+            summary[m] = {
+                "rotation_deg": {"median": float(np.median(rot)), "max": float(np.max(rot))},
+                "translation_m": {"median": float(np.median(tr)), "max": float(np.max(tr))},
+                "wall_s": {"median": float(np.median(wall)), "max": float(np.max(wall))},
+                "cpu_s": {"median": float(np.median(cpu)), "max": float(np.max(cpu))},
+                "meets_goals": bool(max(rot) <= GOALS["rotation_deg"] and max(tr) <= GOALS["translation_m"]
+                                    and max(cpu) <= GOALS["time_s"]),
+                "runs": rows,
+            }
+        out["sources"][src] = {"generation_s": float(np.median(gen_s)), "methods": summary}
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--views", type=int, default=10)
+    ap.add_argument("--noise", type=float, default=0.0015)
+    ap.add_argument("--source", default="sim,synth")
+    a = ap.parse_args()
+    print(json.dumps(run([s for s in a.source.split(",") if s], a.seeds, a.views, a.noise), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
