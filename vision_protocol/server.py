@@ -16,6 +16,7 @@ import ipaddress
 import logging
 import socket
 import ssl
+import struct
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -97,6 +98,20 @@ class _Conn:
                 self.writer.close()
             except Exception:  # noqa: BLE001 - already broken transport
                 pass
+
+    def abort(self) -> None:
+        """Drop the connection now, discarding unsent replies (a peer that does not read)."""
+        self.closed = True
+        try:  # RST instead of FIN: the kernel must not keep trickling queued replies out
+            sock = self.writer.get_extra_info("socket")
+            if sock is not None:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        except (OSError, AttributeError, ValueError):
+            pass
+        try:
+            self.writer.transport.abort()
+        except Exception:  # noqa: BLE001
+            pass
 
 
 class VisionServer:
@@ -287,12 +302,17 @@ class VisionServer:
                         break  # client does not read its replies
         except (ConnectionError, OSError, ssl.SSLError):
             pass
+        except asyncio.CancelledError:
+            pass  # server shutting down: this handler ends quietly
         except Exception:  # noqa: BLE001 - never let one connection kill the server
             log.exception("connection handler failed")
         finally:
             for t in list(conn.inflight.values()):
                 t.cancel()
-            await self._drain(conn)
+            try:
+                await self._drain(conn)
+            except asyncio.CancelledError:
+                conn.abort()
             conn.close()
             self._conns.discard(conn)
 
@@ -307,7 +327,7 @@ class VisionServer:
             await asyncio.wait_for(conn.writer.drain(), self.limits.write_timeout_s)
             return True
         except (asyncio.TimeoutError, ConnectionError, OSError, RuntimeError, ssl.SSLError):
-            conn.close()
+            conn.abort()
             return False
 
     def _error(self, conn: _Conn, rid: int, code: int, message: str, **details: Any) -> None:
