@@ -371,8 +371,10 @@ def _refine_lines(gray: np.ndarray, corners: np.ndarray, modules: int,
             prof = _sample(img, prof_pts)
             inside = prof[:, s < -0.2]
             outside = prof[:, s > 0.5]
-            black = np.median(inside, axis=1)
-            white = np.median(outside, axis=1)
+            # levels per line, not per profile: with modules of 2-3 px the blur of the white ring
+            # inside the finder lifts each profile's own "black" and biases the edge outward
+            black = np.full(len(pm), np.percentile(inside, 5))
+            white = np.full(len(pm), np.percentile(outside, 60))
             good = (white - black) > 15
             mid = 0.5 * (black + white)
             above = prof > mid[:, None]
