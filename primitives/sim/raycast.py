@@ -182,17 +182,22 @@ def texture_pyramid(tex: np.ndarray) -> list[np.ndarray]:
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     h, w = img.shape[:2]
-    x = np.clip(u * w - 0.5, 0.0, w - 1.0)
-    y = np.clip(v * h - 0.5, 0.0, h - 1.0)
-    x0 = np.minimum(x.astype(np.intp), w - 2) if w > 1 else np.zeros(len(x), np.intp)
-    y0 = np.minimum(y.astype(np.intp), h - 2) if h > 1 else np.zeros(len(y), np.intp)
-    fx = (x - x0)[:, None].astype(np.float32)
-    fy = (y - y0)[:, None].astype(np.float32)
-    x1 = np.minimum(x0 + 1, w - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return top * (1 - fy) + bot * fy
+    x = np.clip(u * w - 0.5, 0.0, w - 1.0).astype(np.float32)
+    y = np.clip(v * h - 0.5, 0.0, h - 1.0).astype(np.float32)
+    x0 = np.minimum(x.astype(np.int32), max(w - 2, 0))
+    y0 = np.minimum(y.astype(np.int32), max(h - 2, 0))
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    flat = img.reshape(-1, img.shape[2])
+    i00 = y0 * w + x0
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
+    top = np.take(flat, i00, axis=0)
+    top += (np.take(flat, i00 + dx, axis=0) - top) * fx
+    bot = np.take(flat, i00 + dy, axis=0)
+    bot += (np.take(flat, i00 + dy + dx, axis=0) - bot) * fx
+    top += (bot - top) * fy
+    return top
 
 
 def sample_texture(tex: np.ndarray, u: np.ndarray, v: np.ndarray,
