@@ -2,7 +2,9 @@
 
 Taught by hand-guiding the open gripper around the part. Pre-conditions: nothing already held, the
 frame calibrated, grasp *and* approach poses reachable — all checked before anything moves. A
-grasp that closes on nothing re-opens, backs off and fails with ``pick.no_object``.
+grasp that closes on nothing re-opens, backs off and fails with ``pick.no_object``. Safe to
+restart: re-run after a stop that came after the grasp (the part is already held), it only
+retreats.
 """
 
 from __future__ import annotations
@@ -60,7 +62,8 @@ class Pick(Skill):
 
     def preconditions(self, ctx, p: PickParams) -> list[SkillFailure]:
         failures = []
-        if ctx.world_model.held_object is not None:
+        held = ctx.world_model.held_object
+        if held is not None and held != p.object:
             failures.append(precondition(
                 "pick.already_holding", f"the gripper already holds '{ctx.world_model.held_object}'",
                 recovery="place or remove the held object first", skill=self.name))
@@ -69,6 +72,10 @@ class Pick(Skill):
     def execute(self, ctx, p: PickParams) -> SkillResult:
         arm, gripper = ctx.arm, ctx.gripper
         T_app, T = approach_and_target(ctx, p.pose, p.frame, p.approach)
+        if ctx.world_model.held_object == p.object and gripper.status().object_detected:
+            # resumed after a stop that came after the grasp: only the retreat is left to do
+            arm.move_linear(T_app, speed=p.speed)
+            return SkillResult(outputs={"object": p.object, "resumed": True})
         gripper.open()
         ctx.check_cancel()
         arm.move_joints(arm.inverse_kinematics(T_app))

@@ -95,8 +95,11 @@ def test_pick_place_world_model_and_missed_part() -> None:
     assert kinds == ["joints", "linear", "linear"]
     assert cell.arm.motion_log[0][1][2, 3] == pytest.approx(0.25)
     with pytest.raises(SkillFailure) as e:
-        pick.run(ctx, pp)
+        pick.run(ctx, pick.parse_params({"pose": [0.45, 0.1, 0.15, *DOWN], "object": "nut"}))
     assert e.value.code == "pick.already_holding"
+    n = len(cell.arm.motion_log)
+    r = pick.run(ctx, pp)  # re-run while holding its own object (resume): retreat only
+    assert r.outputs["resumed"] and len(cell.arm.motion_log) == n + 1
     place.run(ctx, lp)
     assert ctx.world_model.held_object is None
     cell.gripper.part_present = False
