@@ -27,7 +27,10 @@ def test_circle_exact_points_recovered_exactly():
 def test_circle_short_noisy_arc_with_table_and_strays():
     rng = np.random.default_rng(1)
     arc = _arc(rng, (0.002, 0.10), 0.019, -0.6, 0.6, 600, 10e-6)
-    table = np.column_stack([rng.uniform(-0.03, 0.03, 150), np.full(150, 0.105)])
+    # the table behind the sphere, visible only beside it (the sphere hides the rest)
+    tx = rng.uniform(-0.04, 0.04, 300)
+    tx = tx[np.abs(tx - 0.002) > 0.02][:150]
+    table = np.column_stack([tx, np.full(len(tx), 0.105)])
     stray = np.column_stack([rng.uniform(-0.02, 0.02, 20), rng.uniform(0.07, 0.13, 20)])
     P = np.vstack([arc, table, stray])
     f = fit_circle(P, max_radius=0.01905)
@@ -36,7 +39,7 @@ def test_circle_short_noisy_arc_with_table_and_strays():
     assert np.linalg.norm(f.centre - [0.002, 0.10]) < 30e-6
     assert abs(f.radius - 0.019) < 30e-6
     assert abs((f.centre[1] - f.radius) - (0.10 - 0.019)) < 3e-6
-    assert f.inliers[:600].mean() > 0.98 and f.inliers[600:].sum() < 5
+    assert f.inliers[:600].mean() > 0.98 and f.inliers[600:].sum() < 3
     assert 7e-6 < f.sigma < 13e-6
     # a plain least-squares fit of the same points is badly off: the robustness matters
     g = fit_circle(P, robust=False)

@@ -128,6 +128,10 @@ def observe_circles(ds: ProfileDataset, records: list[ProfileRecord] | None = No
         if np.ptp(ang) < math.radians(10):
             out.append(CircleObservation(rec, f, reason="arc too short (< 10 deg)"))
             continue
+        if f.sigma > max(0.01 * R, 50e-6):
+            out.append(CircleObservation(rec, f, reason=f"no clean arc (residual sigma "
+                                                        f"{f.sigma * 1e6:.0f} um)"))
+            continue
         tol = max(5 * f.sigma, 1e-3 * R)
         if f.radius > R + tol:
             out.append(CircleObservation(rec, f, reason=f"circle radius {f.radius * 1e3:.3f} mm "

@@ -38,7 +38,7 @@ DATASET_FILE = "dataset.yaml"
 __all__ = [
     "PHASES", "CALIBRATION_PHASES", "ProfileRecord", "ProfileDataset", "load_dataset",
     "load_profile_csv", "write_profile_csv", "write_dataset", "SynthProfiler", "SynthScene",
-    "synth_profile", "synth_calibration_dataset", "synth_scan_records",
+    "synth_profile", "synth_calibration_dataset", "synth_scan_records", "plan_calibration_poses",
 ]
 
 
@@ -67,6 +67,12 @@ class ProfileDataset:
     folder: Path | None = None
     radius_line: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)  # other top-level keys (plain data)
+
+    def __post_init__(self) -> None:
+        # records built in memory may all carry index 0: indices must identify records
+        if len({r.index for r in self.records}) != len(self.records):
+            for i, r in enumerate(self.records):
+                r.index = i
 
     @property
     def yaml_path(self) -> Path | None:
@@ -412,34 +418,29 @@ def default_T_flange_sensor() -> np.ndarray:
     return make_T(R, [0.042, -0.031, 0.075])
 
 
-def synth_calibration_dataset(
-    *, rng: np.random.Generator | int = 0, n_translation: int = 15, n_rotation: int = 15,
-    n_free: int = 0, sphere_radius: float = 0.01905,
-    sphere_centre: Sequence[float] = (0.55, -0.05, 0.25),
-    T_flange_sensor: np.ndarray | None = None, standoff: float = 0.13,
-    profiler: SynthProfiler | None = None, repeatability: float = 15e-6,
-    max_rotation: float = math.radians(25.0), pivot_error: float = 0.003, table: bool = True,
+def plan_calibration_poses(
+    centre: Sequence[float], radius: float, T_flange_sensor: np.ndarray, *,
+    rng: np.random.Generator | int = 0, n_translation: int = 15, n_rotation: int = 15,
+    n_free: int = 0, standoff: float = 0.13, R_base_sensor: np.ndarray | None = None,
+    max_rotation: float = math.radians(25.0), pivot_error: float = 0.003,
     both_sides: bool = True, x_span: float = 0.010, z_span: float = 0.035,
-) -> tuple[list[ProfileRecord], dict[str, Any]]:
-    """Records as an operator would teach them, plus the truth.
+    pivot_in_flange: np.ndarray | None = None,
+) -> list[tuple[str, np.ndarray]]:
+    """Flange poses for a calibration, as a good operator would choose them.
 
-    translation: one flange orientation, the sphere seen at varied (x, +-y, z) in the sensor;
-    rotation: rotations about a pivot near the sphere (the TCP the skill sets before that phase,
-    known only to ``pivot_error``) so the sphere stays in view for large angles;
-    free: arbitrary orientations. Recorded poses are what the controller reports; the profile is
-    taken from that pose perturbed by the robot's repeatability.
+    translation: one orientation, the sphere seen at varied (x, +-y, z) in the sensor frame with
+    the laser plane 0.3-0.75 R off the centre (away from equator and poles); rotation: rotations
+    up to ``max_rotation`` about a pivot near the sphere (the TCP the skill sets before that
+    phase, known to ``pivot_error``; or ``pivot_in_flange`` exactly), so the sphere stays in view
+    for large angles; free: arbitrary orientations and positions. ``T_flange_sensor`` is what the
+    planner believes (nominal mount).
     """
     gen = np.random.default_rng(rng)
-    prof = profiler or SynthProfiler()
-    T_fs = default_T_flange_sensor() if T_flange_sensor is None else np.asarray(T_flange_sensor)
-    c = np.asarray(sphere_centre, dtype=float)
-    R = sphere_radius
-    scene = SynthScene(spheres=[(c, R)])
-    if table:  # the table under the sphere's stem
-        scene.planes.append((np.array([0.0, 0.0, 1.0]), c[2] - R - 0.04))
-    sig_r = repeatability / 0.3
-    # A nominal orientation: sensor z looking down at the sphere, slightly tilted.
-    R_bs0 = rotvec_to_matrix([math.pi, 0, 0]) @ rotvec_to_matrix([0.15, -0.1, 0.3])
+    T_fs = np.asarray(T_flange_sensor, dtype=float)
+    c = np.asarray(centre, dtype=float)
+    R = radius
+    R_bs0 = (rotvec_to_matrix([math.pi, 0, 0]) @ rotvec_to_matrix([0.15, -0.1, 0.3])
+             if R_base_sensor is None else np.asarray(R_base_sensor, dtype=float))
     R_bf0 = R_bs0 @ T_fs[:3, :3].T
 
     def sample_S() -> np.ndarray:
@@ -448,13 +449,11 @@ def synth_calibration_dataset(
 
     def flange_for(R_bf: np.ndarray, S: np.ndarray) -> np.ndarray:
         R_bs = R_bf @ T_fs[:3, :3]
-        p_s = c - R_bs @ S
-        T_bs = make_T(R_bs, p_s)
-        return T_bs @ invert(T_fs)
+        return make_T(R_bs, c - R_bs @ S) @ invert(T_fs)
 
     def visible(T_bf: np.ndarray) -> bool:
-        T_bs = T_bf @ T_fs
-        S = invert(T_bs)[:3, :3] @ c + invert(T_bs)[:3, 3]
+        T_sb = invert(T_bf @ T_fs)
+        S = T_sb[:3, :3] @ c + T_sb[:3, 3]
         return (0.2 * R < abs(S[1]) < 0.85 * R and abs(S[0]) < x_span
                 and abs(S[2] - standoff) < z_span)
 
@@ -464,7 +463,10 @@ def synth_calibration_dataset(
     if n_rotation:
         S0 = np.array([0.0, 0.5 * R, standoff])
         T_bf_pivot = flange_for(R_bf0, S0)
-        q = T_fs[:3, :3] @ S0 + T_fs[:3, 3] + gen.normal(0, pivot_error / math.sqrt(3), 3)
+        if pivot_in_flange is not None:
+            q = np.asarray(pivot_in_flange, dtype=float)
+        else:
+            q = T_fs[:3, :3] @ S0 + T_fs[:3, 3] + gen.normal(0, pivot_error / math.sqrt(3), 3)
         P = T_bf_pivot[:3, :3] @ q + T_bf_pivot[:3, 3]  # pivot point in base
         got = 0
         for _ in range(20000):
@@ -481,6 +483,38 @@ def synth_calibration_dataset(
         w = gen.normal(size=3)
         w *= gen.uniform(0.2, 1.0) * max_rotation / np.linalg.norm(w)
         poses.append(("free", flange_for(R_bf0 @ rotvec_to_matrix(w), sample_S())))
+    return poses
+
+
+def synth_calibration_dataset(
+    *, rng: np.random.Generator | int = 0, n_translation: int = 15, n_rotation: int = 15,
+    n_free: int = 0, sphere_radius: float = 0.01905,
+    sphere_centre: Sequence[float] = (0.55, -0.05, 0.25),
+    T_flange_sensor: np.ndarray | None = None, standoff: float = 0.13,
+    profiler: SynthProfiler | None = None, repeatability: float = 15e-6,
+    max_rotation: float = math.radians(25.0), pivot_error: float = 0.003, table: bool = True,
+    both_sides: bool = True, x_span: float = 0.010, z_span: float = 0.035,
+) -> tuple[list[ProfileRecord], dict[str, Any]]:
+    """Records as an operator would teach them (``plan_calibration_poses``), plus the truth.
+
+    Recorded poses are what the controller reports; the profile is taken from that pose
+    perturbed by the robot's repeatability (``repeatability`` m per axis, 1 sigma; orientation
+    repeatability / 0.3 m rad per axis): the worst case, in which the reported pose does not
+    follow the physical error.
+    """
+    gen = np.random.default_rng(rng)
+    prof = profiler or SynthProfiler()
+    T_fs = default_T_flange_sensor() if T_flange_sensor is None else np.asarray(T_flange_sensor)
+    c = np.asarray(sphere_centre, dtype=float)
+    R = sphere_radius
+    scene = SynthScene(spheres=[(c, R)])
+    if table:  # the table under the sphere's stem
+        scene.planes.append((np.array([0.0, 0.0, 1.0]), c[2] - R - 0.04))
+    sig_r = repeatability / 0.3
+    poses = plan_calibration_poses(c, R, T_fs, rng=gen, n_translation=n_translation,
+                                   n_rotation=n_rotation, n_free=n_free, standoff=standoff,
+                                   max_rotation=max_rotation, pivot_error=pivot_error,
+                                   both_sides=both_sides, x_span=x_span, z_span=z_span)
     records = []
     for i, (phase, T_bf) in enumerate(poses):
         T_true = _perturb(T_bf, repeatability, sig_r, gen)

@@ -168,6 +168,23 @@ def _samples(gen: np.random.Generator, n: int, m: int, k: int) -> np.ndarray:
     return idx[keep] if keep.any() else np.tile(np.arange(m), (1, 1))
 
 
+def _local_triples(gen: np.random.Generator, P: np.ndarray, k: int) -> np.ndarray:
+    """Triples of nearby points along the first coordinate (a profile's scan order).
+
+    Why: when the arc is a small part of the profile (a small sphere over a table), uniform
+    triples almost never land on it together; an arc is contiguous along the scan, so triples
+    from a random window do.
+    """
+    n = len(P)
+    order = np.argsort(P[:, 0], kind="stable")
+    span = gen.integers(4, max(5, n // 3), size=k)
+    i0 = gen.integers(0, np.maximum(n - span, 1))
+    i2 = np.minimum(i0 + span, n - 1)
+    i1 = (i0 + i2) // 2
+    keep = (i1 > i0) & (i2 > i1)
+    return order[np.column_stack([i0, i1, i2])[keep]]
+
+
 def _auto_threshold(points: np.ndarray) -> float:
     extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
     return max(0.005 * extent, 1e-9)
@@ -249,7 +266,8 @@ def fit_circle(points: np.ndarray, *, threshold: float | None = None,
     inl = np.ones(n, dtype=bool)
     if robust and n > 6:
         gen = np.random.default_rng(rng)
-        idx = _samples(gen, n, 3, ransac_iterations)
+        idx = np.vstack([_samples(gen, n, 3, ransac_iterations),
+                         _local_triples(gen, P, ransac_iterations)])
         C, Rr = _circles_from_triples(P, idx)
         ok = np.isfinite(Rr)
         if max_radius is not None:

@@ -1,0 +1,158 @@
+"""Benchmark: profiler TCP calibration, seed (paper) vs joint, errors against ground truth.
+
+Goals (issue 6): 10 um profile noise, 15 um robot repeatability -> TCP translation <= 0.1 mm,
+rotation <= 0.1 deg; <= 2 s for 30 profiles of 800 points.
+
+Scenarios (each: 15 translation + 15 rotation profiles, the paper's protocol; plus 30 free poses
+for the joint method alone, which the seed cannot use):
+  sim          the simulated cell (primitives.sim: UR5e kinematics, SimArm repeatability 15 um,
+               triangulation profiler with occlusion, the 19.05 mm sphere on its stem over the
+               table). The SimArm's encoders see its repeatability error, so reported poses are
+               exact: this isolates profile noise.
+  sim+pose     the same, plus a 15 um (1 sigma per axis) error between the reported and the
+               physical flange pose: the worst case, where repeatability is invisible to the
+               controller.
+  synth        the independent exact generator (aimm.calibration.sensor_tcp_dataset), 38.1 mm
+               sphere, same pose error model as sim+pose.
+
+Prints one JSON document. Usage: .venv/bin/python benchmarks/bench_sensor_tcp.py [--trials N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from aimm.calibration.sensor_tcp import calibrate_joint, calibrate_seed  # noqa: E402
+from aimm.calibration.sensor_tcp_dataset import (  # noqa: E402
+    ProfileDataset, ProfileRecord, plan_calibration_poses, synth_calibration_dataset,
+)
+from aimm.geometry.transforms import make_T, pose_error, rotvec_to_matrix  # noqa: E402
+
+GOAL_T, GOAL_R, GOAL_S = 0.1e-3, 0.1, 2.0
+
+
+def sim_records(seed: int, n_t: int, n_r: int, n_f: int, pose_sigma: float):
+    """Acquire records in the simulated cell by moving the SimArm and measuring."""
+    from primitives.cell import load_cell
+
+    cell = load_cell(seed=seed)
+    arm, prof, world = cell.arm, cell.profilers["profiler"], cell.world
+    arm.repeatability = 15e-6
+    T_true = cell.spec.devices["profiler"].T_mount_sensor_true
+    T_nom = cell.mounts["profiler"].T_mount_sensor
+    sphere = world.object("cal_sphere")
+    c = world.T_base_obj("cal_sphere")[:3, 3]
+    R = float(sphere.radius)
+    gen = np.random.default_rng(seed)
+    poses = plan_calibration_poses(
+        c, R, T_nom, rng=gen, n_translation=n_t, n_rotation=n_r, n_free=n_f, standoff=0.15,
+        x_span=0.015, z_span=0.05,
+        R_base_sensor=rotvec_to_matrix([math.pi, 0, 0]) @ rotvec_to_matrix([0.1, -0.1, 0.3]))
+    recs, skipped = [], 0
+    for phase, T_bf in poses:
+        try:
+            arm.move_joints(arm.inverse_kinematics(T_bf @ arm.tcp()))
+        except Exception:  # noqa: BLE001 - unreachable planned pose: the operator skips it
+            skipped += 1
+            continue
+        pts = prof.measure().points()
+        T_rep = arm.flange_pose()
+        if pose_sigma > 0:
+            T_rep = T_rep @ make_T(rotvec_to_matrix(gen.normal(0, pose_sigma / 0.3, 3)),
+                                   gen.normal(0, pose_sigma, 3))
+        recs.append(ProfileRecord(phase, T_rep, pts, index=len(recs)))
+    cell.close()
+    return ProfileDataset(records=recs, sphere_radius=R), T_true, skipped
+
+
+def synth_records(seed: int, n_t: int, n_r: int, n_f: int):
+    recs, truth = synth_calibration_dataset(rng=seed, n_translation=n_t, n_rotation=n_r,
+                                            n_free=n_f)
+    return ProfileDataset(records=recs, sphere_radius=truth["sphere_radius"]), truth["T_flange_sensor"], 0
+
+
+def run_methods(ds: ProfileDataset, T_true: np.ndarray, methods: tuple[str, ...]) -> dict:
+    out = {}
+    seed = None
+    for m in methods:
+        t0 = time.perf_counter()
+        if m == "seed":
+            res = seed = calibrate_seed(ds)
+        else:
+            res = calibrate_joint(ds, seed=seed)
+        dt = time.perf_counter() - t0
+        et, er = pose_error(res.T_flange_sensor, T_true)
+        out[m] = {"translation_error_mm": et * 1e3, "rotation_error_deg": math.degrees(er),
+                  "time_s": dt, "rms_um": res.rms_m * 1e6, "records_used": res.records_used,
+                  "points_used": res.points_used}
+        if res.uncertainty:
+            out[m]["std_translation_mm"] = res.uncertainty["std_translation_norm_m"] * 1e3
+            out[m]["std_rotation_deg"] = res.uncertainty["std_rotation_deg"]
+    return out
+
+
+def summarise(rows: list[dict], method: str) -> dict:
+    vals = [r[method] for r in rows if method in r]
+    if not vals:
+        return {}
+
+    def stat(key: str) -> dict:
+        a = np.array([v[key] for v in vals])
+        return {"mean": float(a.mean()), "max": float(a.max())}
+
+    s = {"trials": len(vals), "translation_error_mm": stat("translation_error_mm"),
+         "rotation_error_deg": stat("rotation_error_deg"), "time_s": stat("time_s"),
+         "rms_um": stat("rms_um")["mean"]}
+    if "std_translation_mm" in vals[0]:
+        s["reported_std_translation_mm"] = stat("std_translation_mm")["mean"]
+        s["reported_std_rotation_deg"] = stat("std_rotation_deg")["mean"]
+    s["meets_goals"] = bool(s["translation_error_mm"]["max"] <= GOAL_T * 1e3
+                            and s["rotation_error_deg"]["max"] <= GOAL_R
+                            and s["time_s"]["max"] <= GOAL_S)
+    return s
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=6)
+    args = ap.parse_args()
+    report: dict = {"benchmark": "sensor_tcp", "goals": {"translation_mm": GOAL_T * 1e3,
+                                                          "rotation_deg": GOAL_R,
+                                                          "time_s_30x800": GOAL_S},
+                    "profile_noise_um": 10, "robot_repeatability_um": 15, "scenarios": {}}
+    scenarios = {
+        "sim": lambda s, a, b, c: sim_records(s, a, b, c, 0.0),
+        "sim+pose": lambda s, a, b, c: sim_records(s, a, b, c, 15e-6),
+        "synth": synth_records,
+    }
+    for name, make in scenarios.items():
+        paper, free, skipped = [], [], 0
+        for k in range(args.trials):
+            ds, T_true, sk = make(1000 + k, 15, 15, 0)
+            skipped += sk
+            paper.append(run_methods(ds, T_true, ("seed", "joint")))
+            ds, T_true, sk = make(2000 + k, 0, 0, 30)
+            skipped += sk
+            free.append(run_methods(ds, T_true, ("joint",)))
+        report["scenarios"][name] = {
+            "paper_protocol_15t_15r": {"seed": summarise(paper, "seed"),
+                                       "joint": summarise(paper, "joint")},
+            "free_poses_30": {"joint": summarise(free, "joint")},
+            "unreachable_poses_skipped": skipped,
+        }
+    json.dump(report, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
