@@ -158,7 +158,8 @@ def save_scan(ctx: Any, fused: FusedScan) -> str | None:
 def run_teach_page(ctx: Any, fused: FusedScan, on_params: Callable[[FusedPathParams, str, bool], dict],
                    *, name: str = "", port: int = 0, scan_file: str | None = None,
                    on_url: Callable[[str], None] | None = None, timeout: float | None = None,
-                   keep_serving: bool = False) -> tuple[FusedPathParams, dict]:
+                   keep_serving: bool = False, name_from_caller: bool = False
+                   ) -> tuple[FusedPathParams, dict]:
     """Serve the teaching page until the operator saves (or, with ``keep_serving``, until
     Ctrl-C / cancel after at least one save); returns (last params, last on_params result)."""
     from aimm.teach_ui import TeachServer
@@ -175,7 +176,8 @@ def run_teach_page(ctx: Any, fused: FusedScan, on_params: Callable[[FusedPathPar
         box["params"] = params
         return result
 
-    srv = TeachServer(fused, on_save, port=port, name=name, title="AIMM fused_path teaching")
+    srv = TeachServer(fused, on_save, port=port, name=name, title="AIMM fused_path teaching",
+                      name_from_caller=name_from_caller)
     with srv:
         msg = f"Open {srv.url} in a browser, click the path on the image and press Save."
         if on_url is not None:
@@ -239,7 +241,7 @@ class FusedPath(Skill):
         params, _ = run_teach_page(ctx, fused, lambda p, n, o: {"validated": True},
                                    name=str(opts.get("name", "")), port=int(opts.get("port", 0)),
                                    scan_file=scan_file, on_url=opts.get("on_url"),
-                                   timeout=opts.get("timeout"))
+                                   timeout=opts.get("timeout"), name_from_caller=True)
         return params
 
     def preconditions(self, ctx, p: FusedPathParams) -> list[SkillFailure]:

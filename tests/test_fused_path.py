@@ -196,3 +196,17 @@ def test_cli_errors_are_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "aimm", "teach-ui", "--fused", str(bad), "--as", "../evil"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "bad taught-instance name" in r.stderr
+
+
+def test_taught_path_runs_from_a_task_file(sim, tmp_path):
+    """The shop-floor route: a YAML task step `skill: fused_path, use: NAME` run by `aimm run`."""
+    params = _touch_params(sim, 4, standoff=0.005, mode="trace")
+    store_saver(TaughtStore(tmp_path / "taught"), cell="sim-demo")(params, "wp_trace", False)
+    (tmp_path / "task.yaml").write_text("task: fused_demo\ntaught: taught\nsteps:\n"
+                                        "  - id: trace_workpiece\n    skill: fused_path\n    use: wp_trace\n")
+    r = subprocess.run([sys.executable, "-m", "aimm", "run", "task.yaml"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "fused_demo: completed" in r.stdout
+    log = next((tmp_path / "runs").glob("fused_demo-*.jsonl")).read_text()
+    assert "trace_workpiece" in log

@@ -70,11 +70,20 @@ def test_click_five_points_save_and_execute_in_sim(tmp_path):
                 page.goto(urls[0])
                 page.wait_for_selector("body[data-ready='1']", timeout=15000)
                 assert page.input_value("#name") == "browser_path"
+                # hovering shows the reason there is no data under the cursor
+                box = page.locator("#view").bounding_box()
+                page.mouse.move(box["x"] + float(dark_u) + 0.5, box["y"] + float(dark_v) + 0.5)
+                page.wait_for_function("document.getElementById('hover').textContent.includes('dark surface')")
                 # a click on a black area is refused with the reason, and adds nothing
                 page.click("#view", position={"x": float(dark_u) + 0.5, "y": float(dark_v) + 0.5})
                 page.wait_for_selector("#warning:not([hidden])")
                 assert "dark surface" in page.inner_text("#warning")
                 assert page.locator("#points tbody tr").count() == 0
+                # the offered nearest point with data can be taken, and removed again
+                page.click("#use-nearest")
+                page.wait_for_function("document.querySelectorAll('#points tbody tr').length === 1")
+                page.locator("#points tbody tr").nth(0).locator("button").click()
+                page.wait_for_function("document.querySelectorAll('#points tbody tr').length === 0")
                 for k, (u, v) in enumerate(clicks, 1):
                     page.click("#view", position={"x": u + 0.5, "y": v + 0.5})
                     page.wait_for_function(f"document.querySelectorAll('#points tbody tr').length === {k}")

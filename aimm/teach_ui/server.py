@@ -46,12 +46,15 @@ class TeachServer:
 
     def __init__(self, fused: FusedScan, on_save: SaveFn, *, host: str = "127.0.0.1", port: int = 0,
                  name: str = "", skill: str = "fused_path", title: str = "AIMM path teaching",
-                 defaults: dict | None = None) -> None:
+                 defaults: dict | None = None, name_from_caller: bool = False) -> None:
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise AimmError(f"the teaching page serves loopback only, not '{host}'")
         self.fused = fused
         self.on_save = on_save
         self.name = name
+        # True when the caller names the instance (``aimm teach --as NAME``): the page's name
+        # field is then read-only and an empty name is fine
+        self.name_from_caller = name_from_caller
         self.skill = skill
         self.title = title
         self.defaults = {"approach_offset": 0.05, "standoff": 0.0, "mode": "points", "speed": 0.1}
@@ -101,6 +104,7 @@ class TeachServer:
     def session(self) -> dict:
         f = self.fused
         return {"title": self.title, "skill": self.skill, "name": self.name, "token": self.token,
+                "name_from_caller": self.name_from_caller,
                 "width": f.intrinsics.width, "height": f.intrinsics.height,
                 "frame": "base" if f.T_base_camera is not None else "camera",
                 "coverage": f.coverage(), "defaults": self.defaults,
@@ -109,8 +113,8 @@ class TeachServer:
                 "saved": self.saved}
 
     def save(self, body: dict) -> dict:
-        name = str(body.get("name") or self.name or "").strip()
-        if not name:
+        name = self.name if self.name_from_caller else str(body.get("name") or self.name or "").strip()
+        if not name and not self.name_from_caller:
             raise AimmError("give the taught instance a name")
         record = build_path(self.fused, body.get("points") or [],
                             approach_offset=float(body.get("approach_offset", self.defaults["approach_offset"])),

@@ -25,6 +25,10 @@ async function init() {
   $("meta").textContent = `skill ${s.skill} · ${s.width}×${s.height} · laser data on ${(100 * s.coverage).toFixed(0)} % of the image`;
   $("frame").textContent = s.frame;
   $("name").value = s.name || "";
+  if (s.name_from_caller) {
+    $("name").readOnly = true;
+    if (!s.name) $("name").placeholder = "named by the teach command (--as NAME)";
+  }
   $("approach").value = Math.round(1000 * s.defaults.approach_offset);
   $("standoff").value = 1000 * s.defaults.standoff;
   $("speed").value = Math.round(1000 * s.defaults.speed);
@@ -186,7 +190,8 @@ $("save").addEventListener("click", async () => {
   const res = await r.json();
   if (r.ok) {
     msg.className = "ok";
-    msg.textContent = `Saved '${res.name}' (${res.points} points)` + (res.path ? ` to ${res.path}` : "") + ".";
+    msg.textContent = (res.name ? `Saved '${res.name}'` : "Saved") + ` (${res.points} points)` +
+      (res.path ? ` to ${res.path}` : "") + ".";
     document.body.dataset.saved = res.name;
   } else {
     msg.className = "error";
