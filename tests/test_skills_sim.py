@@ -110,3 +110,15 @@ def test_registry_scans_new_modules_and_reports_broken_ones(tmp_path: Path, monk
         monkeypatch.undo()
         registry.load(force=True)
     assert "zz_extra" not in registry.names()
+
+
+def test_dock_voids_station_calibrations(cell) -> None:
+    ctx = SkillContext(cell)
+    ctx.world_model.set_frame("qr_station_a", cell.frame("qr_station_a"), source="qr_calibrate")
+    dock = registry.get("dock")()
+    with pytest.raises(SkillFailure) as e:
+        dock.run(ctx, dock.parse_params({"station": "nowhere"}))
+    assert e.value.code == "dock.unknown_station" and "station_a" in e.value.message
+    dock.run(ctx, dock.parse_params({"station": "home"}))
+    assert cell.platform.station() == "home" and ctx.world_model.station == "home"
+    assert not ctx.world_model.is_calibrated("qr_station_a")
