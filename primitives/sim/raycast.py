@@ -357,6 +357,14 @@ class Tiles:
     cos_half: np.ndarray
     sin_half: np.ndarray
     pix: np.ndarray
+    grid: tuple[int, int, int] | None = None  # (H, W, tile) when tiles exactly cover an image
+
+    def max_per_tile(self, values: np.ndarray) -> np.ndarray:
+        """Per-tile maximum of a per-ray array (a strided reduction when tiles tile an image)."""
+        if self.grid is not None:
+            H, W, k = self.grid
+            return values.reshape(H // k, k, W // k, k).max(axis=(1, 3)).ravel()
+        return values[self.pix].max(axis=1)
 
 
 def make_tiles(D: np.ndarray, grid: tuple[int, int] | None = None, tile: int = 16) -> Tiles:
@@ -378,7 +386,9 @@ def make_tiles(D: np.ndarray, grid: tuple[int, int] | None = None, tile: int = 1
     axis = d.sum(axis=2)
     axis /= np.maximum(np.linalg.norm(axis, axis=0), 1e-300)
     cos_min = np.clip(np.einsum("it,itk->tk", axis, d).min(axis=1) - 1e-7, -1.0, 1.0)
-    return Tiles(np.ascontiguousarray(axis.T), cos_min, np.sqrt(1.0 - cos_min ** 2), pix)
+    exact = grid is not None and grid[0] % tile == 0 and grid[1] % tile == 0
+    return Tiles(np.ascontiguousarray(axis.T), cos_min, np.sqrt(1.0 - cos_min ** 2), pix,
+                 (grid[0], grid[1], tile) if exact else None)
 
 
 def _cull(tiles: Tiles | None, oc: np.ndarray, r: float) -> np.ndarray | None:
@@ -568,7 +578,7 @@ def trace_shared(scene: Scene, T_ray_objs: list[np.ndarray], origin: np.ndarray,
         if tiles is not None and any_hit:
             ntm = len(tiles.dirs) if tm is None else int(tm.sum())
             if ntm > 0.3 * len(tiles.dirs):  # big object: skip tiles already nearer than it
-                far = best_t[tiles.pix].max(axis=1) >= lb
+                far = tiles.max_per_tile(best_t) >= lb
                 tm = far if tm is None else (tm & far)
         if tm is None or tm.sum() > 0.85 * len(tm):
             idx = None
