@@ -161,3 +161,34 @@ def test_dataset_errors_name_the_file(tmp_path, dataset):
     assert "board.yaml:2:1" in msg and "integer" in msg and "board.yaml:3:1" in msg and "mm" in msg
     (bad / "intrinsics.yaml").unlink()
     assert main(["calibrate", "laser-camera", str(bad)]) == 2
+
+
+def test_board_pivoted_in_place_is_still_found_although_its_centre_looks_static():
+    """All views share the board centre (tilted about it): its voxels are occupied in every view,
+    like the background; the finder must still take the whole board."""
+    from test_laser_camera_synth import default_board, scan_laser
+
+    rng = np.random.default_rng(8)
+    board = default_board()
+    centre = np.array([(board.cols - 1) * board.square / 2, (board.rows - 1) * board.square / 2, 0.0])
+    R0 = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # board z along laser x (facing away)
+    clouds, planes = [], []
+    for a, b in [(-25, 0), (25, 0), (0, -25), (0, 25), (15, 15), (-15, -15)]:
+        R = R0 @ rot_x(np.deg2rad(a)) @ rot_y(np.deg2rad(b))
+        T_lb = make_T(R, np.array([1.3, 0.1, 0.0]) - R @ centre)
+        clouds.append(scan_laser(board, T_lb, rng, az_step_deg=0.3, el_step_deg=0.35))
+        planes.append(Plane.from_pose(T_lb))
+    for (res, why), pl, c in zip(find_board_planes(clouds, board), planes, clouds):
+        assert res is not None, why
+        assert np.degrees(res.plane.angle_to(pl)) < 0.5
+        on_board = np.abs(pl.distance(c)) < 0.005
+        assert len(res.inliers) > 0.8 * on_board.sum()  # centre included
+
+
+def test_two_views_are_too_few(tmp_path, dataset, capsys):
+    d, _ = dataset
+    for f in d.iterdir():
+        if not f.name.startswith("view_") or f.stem in ("view_00", "view_01"):
+            shutil.copy(f, tmp_path / f.name)
+    assert main(["calibrate", "laser-camera", str(tmp_path), "--method", "seed"]) == 1
+    assert "only 2 usable view(s): need at least 3" in capsys.readouterr().err
