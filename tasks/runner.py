@@ -85,6 +85,25 @@ class RunSummary:
     def ok(self) -> bool:
         return self.status in ("completed", "dry_run_ok")
 
+    def by_skill(self) -> dict[str, dict[str, Any]]:
+        """Production figures per skill: runs, ok, first-pass yield, mean time, failure codes."""
+        out: dict[str, dict[str, Any]] = {}
+        for s in self.steps.values():
+            d = out.setdefault(s.skill, {"runs": 0, "ok": 0, "failed": 0, "skipped": 0,
+                                         "first_pass": 0, "wall": [], "codes": Counter()})
+            d["runs"] += s.runs
+            d["ok"] += s.ok
+            d["failed"] += s.failed
+            d["skipped"] += s.skipped
+            d["first_pass"] += s.first_pass
+            d["wall"] += s.wall
+            d["codes"].update(s.codes)
+        return {k: {"runs": d["runs"], "ok": d["ok"], "failed": d["failed"],
+                    "skipped": d["skipped"],
+                    "first_pass_yield": d["first_pass"] / d["runs"] if d["runs"] else None,
+                    "mean_s": sum(d["wall"]) / len(d["wall"]) if d["wall"] else None,
+                    "failure_codes": dict(d["codes"])} for k, d in sorted(out.items())}
+
     def to_dict(self) -> dict[str, Any]:
         succ = sum(s.ok for s in self.steps.values())
         fail = sum(s.failed for s in self.steps.values())
@@ -97,6 +116,7 @@ class RunSummary:
                 "successes": succ, "failures": fail,
                 "skipped": sum(s.skipped for s in self.steps.values()),
                 "steps": [s.to_dict() for s in self.steps.values()],
+                "skills": self.by_skill(),
                 "failure": self.failure, "stopped_at": self.stopped_at, "log": self.log,
                 "problems": self.problems}
 
@@ -164,6 +184,7 @@ class Runner:
                        cell=getattr(ctx.cell, "name", None),
                        resumed_from=resume_info and resume_info["log"],
                        resume_step=resume_info and resume_info["step"])
+        self._warn_foreign_records()
         old = self._install_signals()
         t0, s0 = time.perf_counter(), ctx.now()
         pos = None
@@ -204,6 +225,22 @@ class Runner:
             ctx.control.poll = ctx.control.on_pause = None
             ctx.operator = real_operator
         return self.summary
+
+    def _warn_foreign_records(self) -> None:
+        """Base-frame poses taught on another cell are almost certainly wrong here: say so."""
+        cell_name = getattr(self.ctx.cell, "name", None)
+        seen = set()
+        for step in self.task.leaf_steps():
+            rec = step.record
+            if rec is None or rec.name in seen or not cell_name or not rec.cell:
+                continue
+            seen.add(rec.name)
+            if rec.cell != cell_name:
+                self.log.write("warning", id=step.id, use=rec.name, taught_cell=rec.cell,
+                               cell=cell_name)
+                self._say(f"  ! '{rec.name}' was taught on cell '{rec.cell}', running on "
+                          f"'{cell_name}'" + (" — its poses are in the base frame"
+                                              if rec.frame == "base" else ""))
 
     # ------------------------------------------------------------------ resume
     def _resume_info(self) -> dict[str, Any]:

@@ -256,3 +256,14 @@ def test_summary_json_has_production_figures(folder: Path) -> None:
     assert d["successes"] == 3 and d["failures"] == 0 and d["cycles"] == 1
     pick = next(x for x in d["steps"] if x["id"] == "pick")
     assert pick["first_pass_yield"] == 0.0 and pick["failure_codes"] == {"pick.no_object": 1}
+    assert d["skills"]["move_to"]["runs"] == 1 and d["skills"]["pick"]["first_pass_yield"] == 0.0
+
+
+def test_warns_about_records_taught_on_another_cell(folder: Path) -> None:
+    store = TaughtStore(folder / "taught")
+    store.save("elsewhere", TaughtRecord("move_to", 1, {"pose": [0.3, 0.1, 0.3, *DOWN]},
+                                         cell="cell-b"))
+    p = write_task(folder, "steps:\n  - {skill: move_to, use: elsewhere}\n")
+    s, _, _ = run(folder, p)
+    warn = [e for e in events(s) if e["event"] == "warning"]
+    assert s.status == "completed" and warn and warn[0]["taught_cell"] == "cell-b"
