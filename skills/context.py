@@ -72,7 +72,7 @@ class SkillContext:
         if self.cell is not None and hasattr(self.cell, "device"):
             try:
                 dev = self.cell.device(name)
-            except (KeyError, LookupError):
+            except Exception:  # noqa: BLE001 - Cell raises DeviceError, dict-like cells KeyError
                 dev = None
         if dev is None:
             dev = getattr(self, name, None) if name in ("arm", "gripper", "platform") else None

@@ -122,3 +122,20 @@ def test_dock_voids_station_calibrations(cell) -> None:
     dock.run(ctx, dock.parse_params({"station": "home"}))
     assert cell.platform.station() == "home" and ctx.world_model.station == "home"
     assert not ctx.world_model.is_calibrated("qr_station_a")
+
+
+def test_missing_cell_device_is_a_precondition_failure(cell) -> None:
+    from skills.base import Skill, SkillResult
+
+    class NeedsCamera(Skill):
+        name = "needs_camera"
+        needs = ("rgbd",)
+
+        def execute(self, ctx, p) -> SkillResult:
+            raise AssertionError("must not run")
+
+    s = NeedsCamera()
+    with pytest.raises(SkillFailure) as e:
+        s.run(SkillContext(cell), s.parse_params({}))
+    assert e.value.code == "device.missing" and e.value.category.value == "precondition"
+    assert SkillContext(cell).device("arm") is cell.arm
