@@ -1,0 +1,59 @@
+"""quality_control: robot-camera upload and server camera, pass/fail, on_failure semantics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from primitives.cell import load_cell
+from skills.context import SkillContext
+from skills.failures import Category, SkillFailure
+from skills.quality_control import QualityControl, QualityControlParams
+from vision_protocol.server import VisionServer
+
+JOBS = Path(__file__).resolve().parents[1] / "tasks" / "examples" / "station_jobs.yaml"
+OVER_CAPS = [0.42, -0.594, 0.25, np.pi, 0.0, 0.0]  # tool camera looking at the conveyor caps
+OVER_TABLE = [0.30, 0.25, 0.30, np.pi, 0.0, 0.0]  # tray area without caps
+
+
+@pytest.fixture(scope="module")
+def env():
+    srv = VisionServer(str(JOBS), port=0).start()
+    cell = load_cell(seed=4)
+    cell.services["vision"] = {"host": "127.0.0.1", "port": srv.port, "timeout": 5.0}
+    yield srv, cell
+    cell.close()
+    srv.stop()
+
+
+def test_robot_camera_pass_and_fail(env):
+    _, cell = env
+    ctx = SkillContext(cell)
+    r = QualityControl().run(ctx, QualityControlParams(test="caps_in_tray", pose=OVER_CAPS))
+    assert r.outputs["status"] == "pass" and r.outputs["measurements"]["count"] >= 2
+    with pytest.raises(SkillFailure) as e:
+        QualityControl().run(ctx, QualityControlParams(test="caps_in_tray", pose=OVER_TABLE))
+    f = e.value
+    # a failed test is a postcondition failure: the task's on_failure decides (retry, operator)
+    assert f.code == "qc.failed" and f.category is Category.POSTCONDITION
+    assert f.detail["status"] == "fail" and "retry" in [a.value for a in f.actions]
+
+
+def test_server_camera(env):
+    _, cell = env
+    ctx = SkillContext(cell)
+    r = QualityControl().run(ctx, QualityControlParams(test="station_cap_present",
+                                                        source="server_camera", camera=""))
+    assert r.outputs["status"] in ("pass",)
+    assert "fill_fraction" in r.outputs["measurements"]
+
+
+def test_unknown_test_is_an_error_not_a_fail(env):
+    _, cell = env
+    ctx = SkillContext(cell)
+    with pytest.raises(SkillFailure) as e:
+        QualityControl().run(ctx, QualityControlParams(test="no_such_test", source="server_camera",
+                                                        camera=""))
+    assert e.value.code in ("qc.error", "vision.error") and e.value.category is Category.EXECUTION
