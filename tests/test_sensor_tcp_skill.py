@@ -1,0 +1,108 @@
+"""Skill sensor_tcp_calibrate in the simulated cell, taught by a scripted operator who
+hand-guides with the free axes locked (translations, then rotations), then re-executed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from aimm.calibration.sensor_tcp_dataset import load_dataset, plan_calibration_poses
+from aimm.geometry.transforms import T_to_ur, pose_error, rotvec_to_matrix
+from primitives.interfaces import FreeAxes
+from skills.context import SkillContext
+from skills.sensor_tcp_calibrate import SensorTcpCalibrate
+
+N_T = N_R = 8
+
+
+def _script(cell, rng=0):
+    world = cell.world
+    c = world.T_base_obj("cal_sphere")[:3, 3]
+    R = float(world.object("cal_sphere").radius)
+    T_nom = cell.mounts["profiler"].T_mount_sensor
+    poses = plan_calibration_poses(
+        c, R, T_nom, rng=rng, n_translation=N_T, n_rotation=N_R, standoff=0.15, x_span=0.015,
+        z_span=0.05,
+        R_base_sensor=rotvec_to_matrix([math.pi, 0, 0]) @ rotvec_to_matrix([0.1, -0.1, 0.3]))
+    tcp = cell.arm.tcp()
+    script = [{"enter": str(R)}, {"guide": T_to_ur(poses[0][1] @ tcp)}]
+    # translation poses: TCP poses (the orientation is locked anyway); rotation poses: only the
+    # orientation matters, the arm keeps the TCP (the skill's pivot) where it is
+    script += [{"guide": T_to_ur(T @ tcp)} for _, T in poses]
+    script.append(True)  # apply the TCP
+    return script, R
+
+
+@pytest.fixture()
+def taught(tmp_path):
+    from aimm.taught import TaughtStore
+    from primitives.cell import load_cell
+    from primitives.operator.scripted import ScriptedOperator
+
+    cell = load_cell(seed=5)
+    script, R = _script(cell)
+    op = ScriptedOperator(script)
+    cell.operator = op
+    guided_axes = []
+    real_guide = op.guide
+
+    def spy(arm, prompt, free_axes=FreeAxes.ALL):
+        guided_axes.append(FreeAxes(free_axes))
+        return real_guide(arm, prompt, free_axes)
+
+    op.guide = spy
+    ctx = SkillContext(cell, operator=op, taught=TaughtStore(tmp_path / "taught"))
+    ctx.options.update(n_translation=N_T, n_rotation=N_R)
+    skill = SensorTcpCalibrate()
+    params = skill.run_teach(ctx)
+    yield cell, ctx, skill, params, op, guided_axes
+    cell.close()
+
+
+def test_teach_in_sim_with_locked_axes_sets_the_tcp(taught):
+    cell, ctx, skill, params, op, axes = taught
+    T_true = cell.spec.devices["profiler"].T_mount_sensor_true
+    # the paper's protocol: place (all free), translations only, then rotations only
+    assert axes[0] == FreeAxes.ALL
+    assert axes[1:1 + N_T] == [FreeAxes.TRANSLATIONS] * N_T
+    assert axes[1 + N_T:] == [FreeAxes.ROTATIONS] * N_R
+    assert [p.phase for p in params.poses] == ["translation"] * N_T + ["rotation"] * N_R
+    dt, dr = pose_error(cell.arm.tcp(), T_true)  # applied to the arm
+    assert dt < 0.05e-3 and math.degrees(dr) < 0.05
+    assert np.allclose(cell.mounts["profiler"].T_mount_sensor, cell.arm.tcp())
+    # residuals were shown to the operator
+    shown = [p for p, e in op.transcript if e is None]
+    assert any("RMS residual" in s and "1-sigma" in s for s in shown)
+    # the recorded dataset is on disk and recomputes with the CLI's loader
+    ds = load_dataset(params.dataset)
+    assert len(ds.records) == N_T + N_R and ds.sphere_radius == params.sphere_radius
+    # rotation-phase records were taken while rotating about the provisional TCP at the sphere
+    R_rot = [ds.records[i].T_base_flange[:3, :3] for i in range(N_T, N_T + N_R)]
+    assert max(math.degrees(np.arccos(np.clip((np.trace(R_rot[0].T @ Ri) - 1) / 2, -1, 1)))
+               for Ri in R_rot) > 15
+
+
+def test_execute_revisits_taught_poses_and_recalibrates(taught):
+    cell, ctx, skill, params, op, _ = taught
+    T_true = cell.spec.devices["profiler"].T_mount_sensor_true
+    cell.arm.set_tcp(np.eye(4))  # e.g. after a tool change the TCP was reset
+    res = skill.run(ctx, params)
+    dt, dr = pose_error(res.outputs["T_flange_sensor"], T_true)
+    assert dt < 0.05e-3 and math.degrees(dr) < 0.05
+    assert pose_error(cell.arm.tcp(), T_true)[0] < 0.05e-3
+    assert res.outputs["rms_m"] < params.max_rms
+    assert len(cell.arm.motion_log) >= N_T + N_R
+
+
+def test_execute_without_taught_poses_fails_before_moving(taught):
+    from skills.failures import SkillFailure
+
+    cell, ctx, skill, params, op, _ = taught
+    n_moves = len(cell.arm.motion_log)
+    bare = params.model_copy(update={"poses": []})
+    with pytest.raises(SkillFailure) as e:
+        skill.run(ctx, bare)
+    assert e.value.code == "sensor_tcp.no_poses" and e.value.category.value == "precondition"
+    assert len(cell.arm.motion_log) == n_moves
