@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from vision_protocol.errors import ErrorCode, FrameError
+from vision_protocol.codec import MAX_ID
+from vision_protocol.errors import ErrorCode, FrameError, error_name
 
 # Request types and their reply types (§6).
 HELLO, AUTH, PING, LIST_JOBS, DETECT, RUN_TEST, CAPTURE, ERROR = (
@@ -145,18 +146,28 @@ class TestResult:
 
 
 def _plain(v: Any) -> Any:
-    """numpy scalars -> Python; non-finite floats -> None (JSON has no NaN)."""
-    if isinstance(v, dict):
+    """numpy scalars -> Python; non-finite floats -> None (JSON has no NaN). Hot path: fast
+    type checks first (this runs on every reply)."""
+    t = type(v)
+    if t is float:
+        return v if math.isfinite(v) else None
+    if t is int or t is str or t is bool or v is None:
+        return v
+    if t is dict:
         return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
+    if t is list or t is tuple:
         return [_plain(x) for x in v]
-    if isinstance(v, (np.bool_, bool)):
+    if isinstance(v, np.bool_):
         return bool(v)
-    if isinstance(v, (np.integer, int)):
+    if isinstance(v, np.integer):
         return int(v)
     if isinstance(v, (np.floating, float)):
         f = float(v)
         return f if math.isfinite(f) else None
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
     return v
 
 
@@ -334,8 +345,6 @@ def intrinsics_from_dict(d: Any) -> Any:
 
 
 def check_id(header: dict[str, Any]) -> int:
-    from vision_protocol.codec import MAX_ID
-
     rid = header.get("id")
     if not isinstance(rid, int) or isinstance(rid, bool) or not 0 <= rid <= MAX_ID:
         raise BadArgument("'id' must be an integer 0..2^53-1")
@@ -361,8 +370,6 @@ def check_name(header: dict[str, Any], key: str, required: bool = True) -> str |
 
 
 def error_header(rid: int, code: int, message: str, **details: Any) -> dict[str, Any]:
-    from vision_protocol.errors import error_name
-
     h: dict[str, Any] = {"type": ERROR, "id": rid, "code": int(code), "name": error_name(code),
                          "message": message[:500]}
     if details:

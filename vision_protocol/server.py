@@ -26,8 +26,8 @@ from typing import Any, Callable
 
 from aimm.errors import AimmError
 from vision_protocol import auth, messages
-from vision_protocol.codec import (DEFAULT_MAX_FRAME, DEFAULT_MAX_HEADER, PRELUDE_SIZE,
-                                   SUPPORTED_VERSIONS, encode_parts, parse_header, parse_prelude)
+from vision_protocol.codec import (DEFAULT_MAX_FRAME, DEFAULT_MAX_HEADER, SUPPORTED_VERSIONS,
+                                   FrameDecoder, encode_parts)
 from vision_protocol.errors import CameraFailure, ErrorCode, FrameError, NotFound
 from vision_protocol.messages import BadArgument, error_header
 
@@ -68,13 +68,18 @@ def is_loopback(host: str) -> bool:
     return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
-class _Conn:
-    __slots__ = ("writer", "peer", "hello_done", "established", "server_nonce", "client_nonce",
-                 "version", "inflight", "closed")
+class _Conn(asyncio.Protocol):
+    """One client connection: bytes -> FrameDecoder -> dispatch, timers, back-pressure.
 
-    def __init__(self, writer: asyncio.StreamWriter) -> None:
-        self.writer = writer
-        self.peer = writer.get_extra_info("peername")
+    Why a Protocol and not streams: frames are decoded by the same pure, fuzzed codec the client
+    uses, and a request costs no coroutine or timeout object; a round trip stays within ~2x of
+    a raw echo."""
+
+    def __init__(self, server: "VisionServer") -> None:
+        self.server = server
+        self.limits = server.limits
+        self.transport: asyncio.Transport | None = None
+        self.peer: Any = None
         self.hello_done = False
         self.established = False
         self.server_nonce = ""
@@ -82,36 +87,127 @@ class _Conn:
         self.version = 1
         self.inflight: dict[int, asyncio.Task] = {}
         self.closed = False
+        lim = self.limits
+        self.dec = FrameDecoder(max_frame=lim.max_frame, max_header=lim.max_header,
+                                versions=SUPPORTED_VERSIONS)
+        self.loop = asyncio.get_event_loop()
+        self.t_connect = self.t_rx = self.loop.time()
+        self.t_frame_start: float | None = None
+        self.t_write_paused: float | None = None
+        self.reading_paused = False
+        self._timer: asyncio.TimerHandle | None = None
+        self._tick = max(0.02, min(1.0, lim.hello_timeout_s / 4, lim.frame_timeout_s / 4,
+                                   lim.write_timeout_s / 4, lim.idle_timeout_s / 4))
+
+    # ---------------------------------------------------------------- protocol events
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+        self.peer = transport.get_extra_info("peername")
+        srv = self.server
+        if len(srv._conns) >= self.limits.max_connections:
+            self.send(error_header(0, ErrorCode.BUSY, "too many connections, retry later"))
+            self.close()
+            return
+        srv._conns.add(self)
+        srv.stats["connections"] += 1
+        self._timer = self.loop.call_later(self._tick, self._check_timers)
+
+    def data_received(self, data: bytes) -> None:
+        if self.closed:
+            return
+        self.t_rx = self.loop.time()
+        try:
+            frames = self.dec.feed(data)
+        except FrameError as e:
+            self.server._bad_frame(self, e)
+            self.close()
+            return
+        for f in frames:
+            if self.closed:
+                return
+            self.server.stats["requests"] += 1
+            try:
+                self.server._dispatch(self, f.header, f.payload)
+            except Exception:  # noqa: BLE001 - never let one request kill the connection loop
+                log.exception("dispatch failed")
+                self.server._error(self, 0, ErrorCode.INTERNAL, "internal error")
+        self.t_frame_start = (self.t_frame_start or self.t_rx) if self.dec.buffered else None
+
+    def eof_received(self) -> bool | None:
+        return None  # peer finished sending: queued replies are flushed, then we close
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed = True
+        if self._timer is not None:
+            self._timer.cancel()
+        for t in list(self.inflight.values()):
+            t.cancel()
+        self.server._conns.discard(self)
+
+    def pause_writing(self) -> None:  # the peer does not read its replies fast enough
+        self.t_write_paused = self.loop.time()
+        if self.transport is not None and not self.reading_paused:
+            self.transport.pause_reading()  # ... so stop taking new requests from it
+            self.reading_paused = True
+
+    def resume_writing(self) -> None:
+        self.t_write_paused = None
+        if self.transport is not None and self.reading_paused and not self.closed:
+            self.transport.resume_reading()
+            self.reading_paused = False
+
+    def _check_timers(self) -> None:
+        if self.closed:
+            return
+        now, lim = self.loop.time(), self.limits
+        if self.t_write_paused is not None and now - self.t_write_paused > lim.write_timeout_s:
+            self.abort()  # replies pile up unread: drop the connection, nobody else waits
+            return
+        if self.t_frame_start is not None and now - self.t_frame_start > lim.frame_timeout_s:
+            self.server._bad_frame(self, FrameError(f"frame not completed within {lim.frame_timeout_s:g} s"))
+            self.close()
+            return
+        if not self.established and now - self.t_connect > lim.hello_timeout_s:
+            self.send(error_header(0, ErrorCode.NOT_AUTHORISED, f"no hello/auth within {lim.hello_timeout_s:g} s"))
+            self.close()
+            return
+        if self.established and not self.inflight and now - self.t_rx > lim.idle_timeout_s:
+            self.close()
+            return
+        self._timer = self.loop.call_later(self._tick, self._check_timers)
+
+    # ---------------------------------------------------------------------- output
 
     def send(self, header: dict[str, Any], payload: bytes | memoryview = b"") -> None:
-        if self.closed or self.writer.is_closing():
+        tr = self.transport
+        if self.closed or tr is None or tr.is_closing():
             return
         head, body = encode_parts(header, payload, version=self.version, max_frame=1 << 62)
-        self.writer.write(head)
         if body:
-            self.writer.write(body)
+            tr.writelines((head, body))
+        else:
+            tr.write(head)
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            try:
-                self.writer.close()
-            except Exception:  # noqa: BLE001 - already broken transport
-                pass
+            if self.transport is not None:
+                self.transport.close()  # flushes queued replies first
 
     def abort(self) -> None:
         """Drop the connection now, discarding unsent replies (a peer that does not read)."""
         self.closed = True
+        tr = self.transport
+        if tr is None:
+            return
         try:  # RST instead of FIN: the kernel must not keep trickling queued replies out
-            sock = self.writer.get_extra_info("socket")
+            sock = tr.get_extra_info("socket")
             if sock is not None:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
         except (OSError, AttributeError, ValueError):
             pass
-        try:
-            self.writer.transport.abort()
-        except Exception:  # noqa: BLE001
-            pass
+        tr.abort()
 
 
 class VisionServer:
@@ -169,8 +265,8 @@ class VisionServer:
         """Run until ``stop()`` (or cancellation) in the current event loop."""
         self._loop = asyncio.get_running_loop()
         self._stop_event = asyncio.Event()
-        self._server = await asyncio.start_server(
-            self._handle, self.host, self._port, ssl=self.tls, limit=4 * 1024 * 1024,
+        self._server = await self._loop.create_server(
+            lambda: _Conn(self), self.host, self._port, ssl=self.tls,
             ssl_handshake_timeout=self.limits.hello_timeout_s if self.tls else None,
             reuse_address=True)
         self._port = self._server.sockets[0].getsockname()[1]
@@ -183,8 +279,8 @@ class VisionServer:
             for c in list(self._conns):
                 for t in list(c.inflight.values()):
                     t.cancel()
-                c.close()
-            await self._server.wait_closed()
+                c.abort()
+            await asyncio.sleep(0)
 
     def run(self, ready: Callable[[], None] | None = None) -> None:
         """Serve in the calling thread until ``stop()``/SIGINT (the CLI's entry point)."""
@@ -252,83 +348,9 @@ class VisionServer:
 
     # ---------------------------------------------------------------------- connection
 
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        conn = _Conn(writer)
-        lim = self.limits
-        if len(self._conns) >= lim.max_connections:
-            conn.send(error_header(0, ErrorCode.BUSY, "too many connections, retry later"))
-            await self._drain(conn)
-            conn.close()
-            return
-        self._conns.add(conn)
-        self.stats["connections"] += 1
-        try:
-            while not conn.closed:
-                timeout = lim.idle_timeout_s if conn.established else lim.hello_timeout_s
-                try:
-                    pre = await asyncio.wait_for(reader.readexactly(PRELUDE_SIZE), timeout)
-                except asyncio.TimeoutError:
-                    if not conn.established:
-                        conn.send(error_header(0, ErrorCode.NOT_AUTHORISED,
-                                               f"no hello/auth within {timeout:g} s"))
-                    break
-                except asyncio.IncompleteReadError as e:
-                    if e.partial:
-                        self._bad_frame(conn, FrameError("truncated frame prelude"))
-                    break
-                try:
-                    p = parse_prelude(pre, max_frame=lim.max_frame, max_header=lim.max_header,
-                                      versions=SUPPORTED_VERSIONS)
-                except FrameError as e:
-                    self._bad_frame(conn, e)
-                    break
-                try:
-                    body = await asyncio.wait_for(reader.readexactly(p.body_len), lim.frame_timeout_s)
-                except asyncio.TimeoutError:
-                    self._bad_frame(conn, FrameError(
-                        f"frame not completed within {lim.frame_timeout_s:g} s"))
-                    break
-                except asyncio.IncompleteReadError:
-                    break  # peer vanished mid-frame: nobody to answer
-                try:
-                    header = parse_header(memoryview(body)[:p.header_len])
-                except FrameError as e:
-                    self._bad_frame(conn, e)
-                    break
-                self.stats["requests"] += 1
-                self._dispatch(conn, header, memoryview(body)[p.header_len:])
-                if writer.transport.get_write_buffer_size() > 8 * 1024 * 1024:
-                    if not await self._drain(conn):
-                        break  # client does not read its replies
-        except (ConnectionError, OSError, ssl.SSLError):
-            pass
-        except asyncio.CancelledError:
-            pass  # server shutting down: this handler ends quietly
-        except Exception:  # noqa: BLE001 - never let one connection kill the server
-            log.exception("connection handler failed")
-        finally:
-            for t in list(conn.inflight.values()):
-                t.cancel()
-            try:
-                await self._drain(conn)
-            except asyncio.CancelledError:
-                conn.abort()
-            conn.close()
-            self._conns.discard(conn)
-
     def _bad_frame(self, conn: _Conn, e: FrameError) -> None:
         self.stats["bad_frames"] += 1
         conn.send(messages.frame_error_header(e))
-
-    async def _drain(self, conn: _Conn) -> bool:
-        if conn.closed:
-            return False
-        try:
-            await asyncio.wait_for(conn.writer.drain(), self.limits.write_timeout_s)
-            return True
-        except (asyncio.TimeoutError, ConnectionError, OSError, RuntimeError, ssl.SSLError):
-            conn.abort()
-            return False
 
     def _error(self, conn: _Conn, rid: int, code: int, message: str, **details: Any) -> None:
         self.stats["errors"] += 1
@@ -401,8 +423,7 @@ class VisionServer:
             self._error(conn, rid, ErrorCode.UNSUPPORTED_VERSION,
                         f"no common protocol version (server speaks {list(SUPPORTED_VERSIONS)})",
                         supported_versions=list(SUPPORTED_VERSIONS))
-            conn.closed = True  # reply already queued; handler loop closes
-            conn.writer.close()
+            conn.close()  # the reply is queued and flushed first
             return
         cn = h.get("client_nonce")
         if self.token and not auth.valid_nonce(cn):
@@ -439,8 +460,7 @@ class VisionServer:
         expected = auth.client_proof(self.token, conn.server_nonce, conn.client_nonce)
         if not auth.verify(expected, h.get("client_proof")):
             self._error(conn, rid, ErrorCode.NOT_AUTHORISED, "wrong client_proof")
-            conn.closed = True
-            conn.writer.close()
+            conn.close()
             return
         conn.established = True
         conn.send({"type": "auth_result", "id": rid, "authenticated": True})
@@ -565,7 +585,6 @@ class VisionServer:
                 self._work_error(conn, rid, e)
             else:
                 conn.send({"type": messages.reply_type(t), "id": rid, **fields}, data)
-            await self._drain(conn)
         except asyncio.CancelledError:
             pass
         finally:

@@ -3,6 +3,7 @@ The classic "is the part there" check: robust to small shifts, cheap, easy to tu
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from vision_protocol.tools.base import P, Tool, ToolOutput, gray, threshold_mask
@@ -19,6 +20,7 @@ class PresenceTool(Tool):
     def process(self, img, intrinsics, offset) -> ToolOutput:
         g = gray(img)
         mask, t = threshold_mask(g, self.p["threshold"], self.p["polarity"])
+        mean, std = cv2.meanStdDev(g)
         return ToolOutput([], {"fill_fraction": float(np.count_nonzero(mask)) / mask.size,
-                               "mean_gray": float(g.mean()), "std_gray": float(g.std()),
+                               "mean_gray": float(mean[0, 0]), "std_gray": float(std[0, 0]),
                                "threshold": t, "count": 0})
