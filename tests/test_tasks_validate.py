@@ -118,7 +118,10 @@ def test_json_schema_accepts_examples_and_rejects_bad() -> None:
     schema = task_json_schema(registry.all())
     jsonschema.Draft202012Validator.check_schema(schema)
     v = jsonschema.Draft202012Validator(schema)
-    for f in sorted((ROOT / "tasks" / "examples").glob("*.yaml")):
+    tasks = [f for f in sorted((ROOT / "tasks" / "examples").glob("*.yaml"))
+             if "steps" in (load_yaml(f) or {})]  # other teams keep job files next to tasks
+    assert tasks
+    for f in tasks:
         errs = list(v.iter_errors(to_plain(load_yaml(f))))
         assert not errs, (f, [e.message for e in errs])
     bad = {"steps": [{"skill": "move_to", "with": {"speed": "fast"}}]}

@@ -20,6 +20,21 @@ def examples_dir() -> Path:
     return Path(tasks.__file__).resolve().parent / "examples"
 
 
+def example_tasks() -> list[str]:
+    """Names of the task files in tasks/examples (files without ``steps:`` are not tasks)."""
+    import yaml
+
+    out = []
+    for p in sorted(examples_dir().glob("*.yaml")):
+        try:
+            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError):
+            data = None
+        if isinstance(data, dict) and "steps" in data:
+            out.append(p.stem)
+    return out
+
+
 def register(sub) -> None:
     from aimm.cli.commands.run import add_run_options
 
@@ -36,7 +51,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from aimm.cli.commands.run import run_task
 
-    names = sorted(p.stem for p in examples_dir().glob("*.yaml"))
+    names = example_tasks()
     if args.list:
         if args.json:
             emit_json({"examples": names})
@@ -45,6 +60,6 @@ def run(args) -> int:
                 print(n)
         return 0
     path = examples_dir() / f"{args.name}.yaml"
-    if not path.is_file():
+    if args.name not in names or not path.is_file():
         raise AimmError(f"no example task '{args.name}' (examples: {', '.join(names) or 'none'})")
     return run_task(path, args)
