@@ -3,7 +3,9 @@ hand-guides with the free axes locked (translations, then rotations), then re-ex
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,6 +80,12 @@ def test_teach_in_sim_with_locked_axes_sets_the_tcp(taught):
     # the recorded dataset is on disk and recomputes with the CLI's loader
     ds = load_dataset(params.dataset)
     assert len(ds.records) == N_T + N_R and ds.sphere_radius == params.sphere_radius
+    from aimm.cli import main
+
+    assert main(["calibrate", "sensor-tcp", params.dataset, "--method", "seed", "-o",
+                 str(Path(params.dataset) / "seed.json")]) == 0
+    seed = json.loads((Path(params.dataset) / "seed.json").read_text())
+    assert pose_error(np.array(seed["T_flange_sensor"]), T_true)[0] < 0.1e-3
     # rotation-phase records were taken while rotating about the provisional TCP at the sphere
     R_rot = [ds.records[i].T_base_flange[:3, :3] for i in range(N_T, N_T + N_R)]
     assert max(math.degrees(np.arccos(np.clip((np.trace(R_rot[0].T @ Ri) - 1) / 2, -1, 1)))
