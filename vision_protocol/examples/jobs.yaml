@@ -8,20 +8,24 @@ cameras:
     kind: folder
     path: images
     pattern: "caps_*.png"
-  tool_camera:              # the tool camera of the simulated cell (loaded only when used)
+  tool_camera:              # the tool (zoom) camera of the simulated cell, loaded only when used;
+    kind: sim               # `aimm vision-server --cell CELL.yaml` picks the cell (default: the
+    camera: zoom            # packaged sim cell); in-process servers can share the robot's Cell
+  fixed_camera:             # the RGB-D camera on the platform mast (colour image)
     kind: sim
-    camera: tool_camera
+    camera: rgbd
 
 detectors:
   rotor_caps:
-    description: dark round rotor caps on a light conveyor, seen from above; pixel centres
+    description: round rotor caps on the conveyor seen from above (dark on a light belt in the
+      example images, orange on the dark belt of the sim cell); pixel centres of the top faces
     camera: demo_conveyor
     tool: circle
     label: rotor_cap
     params:
       min_radius_px: 15
-      max_radius_px: 60
-      polarity: dark
+      max_radius_px: 150
+      polarity: any
       min_contrast: 40
       accumulator: 18
       min_score: 0.5
