@@ -55,6 +55,9 @@ class FusedPathParams(SkillParams):
     speed: float = Field(0.1, gt=0, le=1.0, description="TCP speed near the surface, m/s")
     transfer_speed: float = Field(0.25, gt=0, le=1.0, description="TCP speed between approach "
                                                                   "poses, m/s")
+    clearance: float = Field(0.1, ge=0, le=0.5, description="the joint move into the path ends "
+                             "this far beyond the first approach pose along its normal, then a "
+                             "linear move goes in (keeps the free joint motion away from surfaces)")
     contact_tolerance: float = Field(0.004, gt=0, le=0.05, description="how far from the taught "
                                      "contact a touch still counts as intended, m")
     points: list[Waypoint] = Field(min_length=1)
@@ -212,13 +215,17 @@ def plan(params: FusedPathParams, T_base_frame: np.ndarray) -> list[tuple[str, n
     at = tool_poses(P, N, params.standoff)
     out_ = tool_poses(P, N, params.approach_offset)
     moves: list[tuple[str, np.ndarray, str]] = []
+    if params.clearance > 0:
+        moves.append(("joint", tool_poses(P[:1], N[:1], params.approach_offset + params.clearance)[0],
+                      "clearance"))
+    first = "transfer" if params.clearance > 0 else "joint"
     if params.mode == "points":
         for i, (a, t) in enumerate(zip(out_, at), 1):
-            moves.append(("joint" if i == 1 else "transfer", a, f"approach {i}"))
+            moves.append((first if i == 1 else "transfer", a, f"approach {i}"))
             moves.append(("linear", t, f"point {i}"))
             moves.append(("linear", a, f"retreat {i}"))
     else:
-        moves.append(("joint", out_[0], "approach 1"))
+        moves.append((first, out_[0], "approach 1"))
         for i, t in enumerate(at, 1):
             moves.append(("linear", t, f"point {i}"))
         moves.append(("linear", out_[-1], f"retreat {len(at)}"))
@@ -264,15 +271,20 @@ class FusedPath(Skill):
         world = getattr(ctx, "world", None)
         n_contacts = len(getattr(world, "contact_log", []) or [])
         done = []
-        for kind, T, label in plan(p, T_bf):
+        moves = plan(p, T_bf)
+        n_moves = len(moves)
+        for kind, T, label in moves:
             ctx.check_cancel()
+            T_from = ctx.arm.pose()
             if kind == "joint":
                 ctx.arm.move_joints(ctx.arm.inverse_kinematics(T), speed=1.05)
             else:
                 ctx.arm.move_linear(T, speed=p.speed if kind == "linear" else p.transfer_speed)
             done.append(label)
-            ctx.progress(len(done) / (3 * len(p.points) if p.mode == "points" else len(p.points) + 2), label)
+            ctx.progress(len(done) / n_moves, label)
             bad = self._unintended_contacts(ctx, p, T_bf, n_contacts)
+            if not bad and kind != "joint":
+                bad = _shaft_contacts(ctx, T_from, T)
             if bad:
                 c = bad[0]
                 raise execution("fused_path.collision",
@@ -319,6 +331,28 @@ class FusedPath(Skill):
         world = getattr(ctx, "world", None)
         log = getattr(world, "contact_log", None) or []
         return max(0, len(log) - since)
+
+
+def _shaft_contacts(ctx: Any, T_from: np.ndarray, T_to: np.ndarray, samples: int = 12) -> list:
+    """Sim only: the tool body (TCP back to the flange, minus the last 5 mm at the tip, which the
+    tip check covers) swept along a linear move, against the scene."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    world = getattr(ctx, "world", None)
+    if world is None or not hasattr(world, "contacts_along"):
+        return []
+    length = float(np.linalg.norm(ctx.arm.tcp()[:3, 3]))
+    if length <= 0.01:
+        return []
+    T_wb = world.T_world_base()
+    s = np.linspace(0.0, 1.0, samples)
+    rots = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T_from[:3, :3], T_to[:3, :3]])))(s)
+    pos = T_from[:3, 3] + s[:, None] * (T_to[:3, 3] - T_from[:3, 3])
+    back = np.linspace(0.005, length, 8)
+    pts = (pos[:, None, :] - back[None, :, None] * rots.as_matrix()[:, None, :, 2]).reshape(-1, 3)
+    pts_w = transform_points(T_wb, pts)
+    ignore = [o.name for o in world.scene.objects if "button" in getattr(o, "tags", ())]
+    return world.contacts_along(pts_w, 0.0, ignore=ignore, step=None)
 
 
 def _near_zone(q: np.ndarray, zone: np.ndarray, mode: str, tol: float) -> bool:

@@ -48,6 +48,13 @@ def _post_save(url: str, clicks, **extra) -> dict:
     return json.loads(urllib.request.urlopen(req, timeout=5).read())
 
 
+def _to_safe_pose(cell) -> None:
+    """Tool 30 cm above the table pointing down (earlier tests may leave the arm anywhere)."""
+    T = np.diag([1.0, -1.0, -1.0, 1.0])
+    T[:3, 3] = [0.45, 0.0, 0.3]
+    cell.arm.move_joints(cell.arm.inverse_kinematics(T))
+
+
 def _touch_params(sim, n=5, **kw) -> FusedPathParams:
     from aimm.teach_ui.path import build_path
     from skills.fused_path import params_from_path
@@ -86,10 +93,12 @@ def test_teach_scans_fuses_and_records_surface_points(sim, tmp_path):
 def test_execute_touches_the_workpiece_only_at_the_points(sim):
     cell, ctx, _ = sim
     params = _touch_params(sim, 5)
+    _to_safe_pose(cell)
     world = cell.world
     n0, m0 = len(world.contact_log), len(cell.arm.motion_log)
     res = FusedPath().run(ctx, params)
-    assert len(res.outputs["moves"]) == 15 and len(cell.arm.motion_log) - m0 == 15
+    assert res.outputs["moves"][:2] == ["clearance", "approach 1"]
+    assert len(res.outputs["moves"]) == 16 and len(cell.arm.motion_log) - m0 == 16
     new = world.contact_log[n0:]
     zone = transform_points(world.T_world_base(), np.array([w.position for w in params.points]))
     assert new, "a touching path must reach the surface"
@@ -104,9 +113,10 @@ def test_execute_touches_the_workpiece_only_at_the_points(sim):
 def test_standoff_trace_never_touches(sim):
     cell, ctx, _ = sim
     params = _touch_params(sim, 4, standoff=0.008, mode="trace")
+    _to_safe_pose(cell)
     n0 = len(cell.world.contact_log)
     res = FusedPath().run(ctx, params)
-    assert res.outputs["moves"][0] == "approach 1" and len(res.outputs["moves"]) == 6
+    assert res.outputs["moves"][1] == "approach 1" and len(res.outputs["moves"]) == 7
     assert cell.world.contact_log[n0:] == []
 
 
@@ -210,3 +220,25 @@ def test_taught_path_runs_from_a_task_file(sim, tmp_path):
     assert "fused_demo: completed" in r.stdout
     log = next((tmp_path / "runs").glob("fused_demo-*.jsonl")).read_text()
     assert "trace_workpiece" in log
+
+
+def test_tool_body_hitting_the_workpiece_is_caught(sim):
+    """A point on the table beside the workpiece, normal tilted toward it: at the point the tip is
+    clear of everything, but the tool body (TCP back to the flange) cuts through the workpiece."""
+    from aimm.teach_ui.path import tool_poses
+    from skills.fused_path import _shaft_contacts
+
+    cell, ctx, _ = sim
+    _to_safe_pose(cell)
+    n = np.array([0.0, 0.6, 0.8])
+    p = np.array([0.58, -0.01, 0.72 - 0.75])
+    T = tool_poses(p[None], n[None], 0.005)[0]
+    tip_w = transform_points(cell.world.T_world_base(), T[:3, 3][None])[0]
+    assert cell.world.signed_distance(tip_w)[0] > 0.003  # the tip alone is clear
+    hits = _shaft_contacts(ctx, T, T)
+    assert hits and {c.object for c in hits} == {"workpiece"}
+    params = FusedPathParams(points=[Waypoint(position=p.tolist(), normal=n.tolist())],
+                             approach_offset=0.02, standoff=0.005)
+    with pytest.raises(SkillFailure) as e:
+        FusedPath().run(ctx, params)
+    assert e.value.code == "fused_path.collision" and e.value.detail["object"] == "workpiece"

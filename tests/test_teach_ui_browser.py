@@ -111,7 +111,7 @@ def test_click_five_points_save_and_execute_in_sim(tmp_path):
 
         n0 = len(cell.world.contact_log)
         res = FusedPath().run(ctx, params)
-        assert len(res.outputs["moves"]) == 15
+        assert len(res.outputs["moves"]) == 16  # clearance + 5 x (approach, point, retreat)
         zone = transform_points(cell.world.T_world_base(), np.array([w.position for w in params.points]))
         for c in cell.world.contact_log[n0:]:
             assert c.object == "workpiece"
