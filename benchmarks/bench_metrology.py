@@ -94,7 +94,7 @@ def sim_trial(seed: int, pose_sigma: float) -> dict:
         sph = [rig.records("scan", [T @ invert(T_fs) for T in sphere_sweep(c, R, Rb, 0.15, n=30)])
                for Rb in CONFIGS]
         orbit = cylinder_orbit(T_tube[:3, 3], axis, D / 2, 0.15,
-                               angles=np.radians(np.linspace(-60, 40, 11)),
+                               angles=np.radians(np.linspace(-10, 70, 11)),  # the reachable side
                                axial=np.linspace(-0.04, 0.04, 3))
         tub = rig.records("scan", [T @ invert(T_fs) for T in orbit])
         return sph, tub

@@ -756,6 +756,7 @@ def calibrate_joint(ds: ProfileDataset, *, seed: SensorTcpResult | None = None,
     cost, name, R_X, t, c, gate, sig = best
     f_scale = max(2.5 * sig, 1e-6)
     masks = [np.abs(r) < gate for r in all_res(R_X, t, c)]
+    masks = [m if m.sum() >= 10 else np.zeros_like(m) for m in masks]  # too few: not used
     st = _stack(recs, masks)
     R_X, t, c, _, res = _joint_solve(st, R, R_X, t, c, loss, f_scale, max_nfev=50)
     # re-centred final linearisation (w = 0) for the covariance
@@ -798,11 +799,11 @@ def calibrate_joint(ds: ProfileDataset, *, seed: SensorTcpResult | None = None,
             raise CalibrationError(
                 f"{ds.where_radius()}: sphere_radius {R * 1e3:.3f} mm does not fit the profiles: "
                 f"they fit a sphere of {R_free * 1e3:.3f} mm; is the radius (metres) right?")
-    per, rms, npts = _per_record(ds, T_fs, c, R, [r for r, m in zip(recs, masks) if m.sum() >= 10],
+    per, rms, npts = _per_record(ds, T_fs, c, R, [r for r, m in zip(recs, masks) if m.sum() > 0],
                                  obs, gate=gate)
-    used = sum(1 for m in masks if m.sum() >= 10)
+    used = sum(1 for m in masks if m.sum() > 0)
     for rec, m in zip(recs, masks):
-        if m.sum() < 10:
+        if m.sum() == 0:
             warnings.append(f"{ds.where(rec)}: record has fewer than 10 points on the sphere; "
                             "not used")
     warnings += [w for w in _geometry_warnings(obs, R) if "skipped" not in w]
