@@ -16,7 +16,7 @@ from aimm.calibration.camera_intrinsics import calibrate_camera, parse_pattern
 from aimm.calibration.zoom_table import ZoomCalibrationTable, load_zoom_table, save_zoom_table
 from aimm.camera_info import load_camera_info
 from aimm.cli import main
-from aimm.errors import AimmError, CalibrationError, InputFileError
+from aimm.errors import CalibrationError, InputFileError
 from aimm.geometry.camera import CameraIntrinsics
 
 PHOTOS = Path(__file__).parent / "data" / "chessboard-photos"

@@ -12,7 +12,7 @@ import pytest
 
 from aimm.calibration.board_plane import find_board_planes
 from aimm.calibration.laser_camera import (calibrate_dataset, check_normals, load_extrinsics,
-                                           save_extrinsics, solve_planes_closed_form, solve_planes_seed)
+                                           solve_planes_closed_form, solve_planes_seed)
 from aimm.calibration.laser_camera_dataset import load_board, load_dataset
 from aimm.cli import main
 from aimm.errors import CalibrationError, InputFileError

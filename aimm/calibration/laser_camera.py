@@ -215,7 +215,7 @@ def observe(dataset: LaserCameraDataset, noise: float = 0.0015) -> list[ViewObse
 
 def _joint_refine(T0: np.ndarray, views: list[ViewObservation], cam: CameraIntrinsics, board: BoardSpec,
                   points: list[np.ndarray], sigma_px: float, sigma_m: float,
-                  fit_boards: bool = True) -> tuple[np.ndarray, list[np.ndarray], object]:
+                  fit_boards: bool = True) -> tuple[np.ndarray, list[np.ndarray]]:
     obj = board_object_points(board.cols, board.rows, board.square)
     k = len(views)
     R0, t0 = T0[:3, :3], T0[:3, 3]
@@ -272,14 +272,8 @@ def _joint_refine(T0: np.ndarray, views: list[ViewObservation], cam: CameraIntri
         return Jc, Jb
 
     x = _lm(res, blocks, np.zeros(n_par), bounds, fit_boards, f_scale=2.5)
-
-    class _Sol:
-        pass
-
-    sol = _Sol()
-    sol.x = x
-    R, t, boards = unpack(sol.x)
-    return make_T(R, t), [make_T(Rb, tb) for Rb, tb in boards], sol
+    R, t, boards = unpack(x)
+    return make_T(R, t), [make_T(Rb, tb) for Rb, tb in boards]
 
 
 def _soft_l1(r: np.ndarray, f: float) -> tuple[float, np.ndarray]:
@@ -452,7 +446,7 @@ def calibrate_from_observations(obs: list[ViewObservation], cam: CameraIntrinsic
     sigma_px = max(0.05, float(np.median([v.reprojection_px for v in views])) / np.sqrt(2))
     fit_boards = method == "refined"
     for _ in range(2):
-        T, boards, sol = _joint_refine(T, views, cam, board, pts, sigma_px, sigma_m, fit_boards)
+        T, boards = _joint_refine(T, views, cam, board, pts, sigma_px, sigma_m, fit_boards)
         # Re-estimate the noise levels from the residuals, then solve once more.
         r_px, r_m = [], []
         for v, Tb, p in zip(views, boards, pts):
