@@ -4,7 +4,6 @@ instance with the terminal jog keys; a task then executes it on the sim cell."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -31,7 +30,7 @@ def read_pose(child: pexpect.spawn) -> np.ndarray:
     return np.array([float(v) for v in child.match.group(1).split()])
 
 
-def test_teach_by_jog_keys_in_a_pty_then_run(tmp_path: Path) -> None:
+def test_teach_by_jog_keys_in_a_pty_then_run(tmp_path: Path, capsys) -> None:
     cell = mini_cell(tmp_path)
     taught = tmp_path / "taught"
     child = pexpect.spawn(sys.executable, ["-m", "aimm", "teach", "move_to", "--as", "jogged",
@@ -62,19 +61,19 @@ def test_teach_by_jog_keys_in_a_pty_then_run(tmp_path: Path) -> None:
     assert np.allclose(rec.params["pose"][:3], last[:3], atol=1e-4)
 
     # teaching again under the same name is refused before the arm is freed
-    r = subprocess.run([sys.executable, "-m", "aimm", "teach", "move_to", "--as", "jogged",
-                        "--cell", str(cell), "--taught", str(taught)], capture_output=True,
-                       text=True, timeout=60, input="")
-    assert r.returncode == 1 and "--overwrite" in r.stderr and "Guide" not in r.stdout
+    from aimm.cli import main
+
+    assert main(["teach", "move_to", "--as", "jogged", "--cell", str(cell), "--taught",
+                 str(taught)]) == 1
+    out = capsys.readouterr()
+    assert "--overwrite" in out.err and "Guide" not in out.out
 
     task = tmp_path / "go.yaml"
     task.write_text("taught: taught\nsteps:\n  - {skill: move_to, use: jogged, "
                     "with: {motion: linear}}\n")
-    r = subprocess.run([sys.executable, "-m", "aimm", "run", str(task), "--cell", str(cell),
-                        "--json", "--log-dir", str(tmp_path / "runs")], capture_output=True,
-                       text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    d = json.loads(r.stdout)
+    assert main(["run", str(task), "--cell", str(cell), "--json", "--log-dir",
+                 str(tmp_path / "runs")]) == 0
+    d = json.loads(capsys.readouterr().out)
     assert d["status"] == "completed" and d["steps"][0]["ok"] == 1
 
 
