@@ -47,7 +47,7 @@ class TeachServer:
     def __init__(self, fused: FusedScan, on_save: SaveFn, *, host: str = "127.0.0.1", port: int = 0,
                  name: str = "", skill: str = "fused_path", title: str = "AIMM path teaching",
                  defaults: dict | None = None, name_from_caller: bool = False) -> None:
-        if host not in ("127.0.0.1", "localhost", "::1"):
+        if host not in ("127.0.0.1", "localhost"):
             raise AimmError(f"the teaching page serves loopback only, not '{host}'")
         self.fused = fused
         self.on_save = on_save
