@@ -33,6 +33,10 @@ def _script(cell, rng=0):
     # translation poses: TCP poses (the orientation is locked anyway); rotation poses: only the
     # orientation matters, the arm keeps the TCP (the skill's pivot) where it is
     script += [{"guide": T_to_ur(T @ tcp)} for _, T in poses]
+    # one careless move off the sphere during the translation phase: must not be recorded
+    off = poses[1][1].copy()
+    off[:3, 3] += [0.06, 0.0, 0.0]
+    script.insert(3, {"guide": T_to_ur(off @ tcp)})
     script.append(True)  # apply the TCP
     return script, R
 
@@ -68,8 +72,8 @@ def test_teach_in_sim_with_locked_axes_sets_the_tcp(taught):
     T_true = cell.spec.devices["profiler"].T_mount_sensor_true
     # the paper's protocol: place (all free), translations only, then rotations only
     assert axes[0] == FreeAxes.ALL
-    assert axes[1:1 + N_T] == [FreeAxes.TRANSLATIONS] * N_T
-    assert axes[1 + N_T:] == [FreeAxes.ROTATIONS] * N_R
+    assert axes[1:2 + N_T] == [FreeAxes.TRANSLATIONS] * (N_T + 1)  # + the refused profile
+    assert axes[2 + N_T:] == [FreeAxes.ROTATIONS] * N_R
     assert [p.phase for p in params.poses] == ["translation"] * N_T + ["rotation"] * N_R
     dt, dr = pose_error(cell.arm.tcp(), T_true)  # applied to the arm
     assert dt < 0.05e-3 and math.degrees(dr) < 0.05
@@ -77,6 +81,7 @@ def test_teach_in_sim_with_locked_axes_sets_the_tcp(taught):
     # residuals were shown to the operator
     shown = [p for p, e in op.transcript if e is None]
     assert any("RMS residual" in s and "1-sigma" in s for s in shown)
+    assert sum("not recorded" in s for s in shown) == 1
     # the recorded dataset is on disk and recomputes with the CLI's loader
     ds = load_dataset(params.dataset)
     assert len(ds.records) == N_T + N_R and ds.sphere_radius == params.sphere_radius
