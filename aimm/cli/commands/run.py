@@ -62,7 +62,16 @@ def run_task(task_path: str | Path, args) -> int:
     from tasks.loader import load_task
     from tasks.runner import Runner, print_summary
 
-    task = load_task(task_path, taught_dir=args.taught)  # every problem before anything moves
+    from aimm.errors import InputFileError
+
+    try:
+        task = load_task(task_path, taught_dir=args.taught)  # every problem before anything moves
+    except InputFileError as e:
+        if args.json:
+            emit_json({"task": str(task_path), "status": "invalid", "ok": False, "problems": [
+                {"file": p.file, "line": p.line, "col": p.col, "message": p.message}
+                for p in e.problems]})
+        raise
     operator = make_operator(args)
     cell = load_cell(args.cell or task.cell, seed=args.seed, operator=operator)
     out = sys.stderr if args.json else sys.stdout
