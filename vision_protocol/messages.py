@@ -264,8 +264,6 @@ def compressed_dimensions(payload: bytes, encoding: str) -> tuple[int, int] | No
 def decode_image(meta: Any, payload: bytes, max_pixels: int = 50_000_000) -> np.ndarray:
     """(``image`` header object, payload) -> uint8 (H,W) or (H,W,3) BGR array.
     Raises BadArgument with a precise reason on any inconsistency."""
-    import cv2
-
     if not isinstance(meta, dict):
         raise BadArgument("image must be an object {encoding, width, height[, stride]}")
     enc = meta.get("encoding")
@@ -284,6 +282,8 @@ def decode_image(meta: Any, payload: bytes, max_pixels: int = 50_000_000) -> np.
                               f"got {len(payload)}")
         a = np.frombuffer(payload, np.uint8).reshape(h, stride)[:, :w * ch]
         return a.reshape(h, w) if ch == 1 else a.reshape(h, w, 3)
+    import cv2
+
     if not payload:
         raise BadArgument(f"{enc} image with an empty payload")
     dims = compressed_dimensions(payload, enc)

@@ -372,12 +372,12 @@ class VisionServer:
             self._hello(conn, rid, h)
         elif t == messages.AUTH:
             self._auth(conn, rid, h)
-        elif t not in messages.REQUEST_TYPES:
-            self._error(conn, rid, ErrorCode.UNKNOWN_TYPE, f"unknown message type {t[:60]!r}",
-                        supported=list(messages.REQUEST_TYPES))
         elif not conn.established:
             self._error(conn, rid, ErrorCode.NOT_AUTHORISED,
                         "send hello first" if not conn.hello_done else "auth required")
+        elif t not in messages.REQUEST_TYPES:
+            self._error(conn, rid, ErrorCode.UNKNOWN_TYPE, f"unknown message type {t[:60]!r}",
+                        supported=list(messages.REQUEST_TYPES))
         elif t == messages.PING:
             conn.send({"type": "ping_result", "id": rid, "data": h.get("data"),
                        "server_time": time.time()})
