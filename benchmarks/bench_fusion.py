@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from aimm.fusion import PixelStatus, fuse  # noqa: E402
 from aimm.geometry.transforms import invert, transform_points  # noqa: E402
 
-REPEATS = 3
+REPEATS = 5
 
 
 def timed(fn, repeats=REPEATS):
@@ -56,8 +56,7 @@ def naive_loop(scan, image, intr, T_camera_laser, n_sub=4000):
         if pc[2] <= 0:
             continue
         uv, _ = cv2.projectPoints(p.reshape(1, 1, 3), rvec, tvec, intr.K, intr.D)
-        u, v = int(round(uv[0, 0, 0])), int(round(uv[0, 0, 1])
-                                             )
+        u, v = int(round(uv[0, 0, 0])), int(round(uv[0, 0, 1]))
         if 0 <= u < W and 0 <= v < H:
             if pc[2] < zbuf.get((u, v), (np.inf,))[0]:
                 zbuf[(u, v)] = (pc[2], image[v, u])
@@ -101,7 +100,6 @@ def bench_analytic():
 def bench_sim():
     from fused_path_sim import calibrated_cell
 
-    from primitives.sim.laser import scan_laser
     from primitives.sim.raycast import cast
 
     cell = calibrated_cell(seed=3, residual=0.0)

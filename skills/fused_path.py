@@ -28,7 +28,7 @@ from pydantic import Field, model_validator
 from aimm.errors import AimmError
 from aimm.fusion import FusedScan, fuse
 from aimm.geometry.transforms import invert, pose_error, transform_points
-from aimm.teach_ui.path import build_path, tool_poses
+from aimm.teach_ui.path import tool_poses
 from skills.base import Skill, SkillParams, SkillResult, frame_failures
 from skills.failures import SkillFailure, cancelled, execution, postcondition, precondition
 
