@@ -59,6 +59,10 @@ class UnreachableError(DeviceError):
     """A pose the arm cannot reach (no IK solution within joint limits)."""
 
 
+class MotionStoppedError(DeviceError):
+    """A motion ended early because a stop was requested (Ctrl-C, operator): not a fault."""
+
+
 class SafetyStopError(DeviceError):
     """Protective stop or emergency stop: never cleared by AIMM itself."""
 

@@ -103,7 +103,7 @@ def safety(code: str, message: str, **kw: Any) -> SkillFailure:
 
 def from_exception(exc: BaseException, skill: str | None = None) -> SkillFailure:
     """Map device errors raised inside a skill to categorised failures."""
-    from aimm.errors import DeviceError, SafetyStopError, UnreachableError
+    from aimm.errors import DeviceError, MotionStoppedError, SafetyStopError, UnreachableError
 
     if isinstance(exc, SkillFailure):
         if exc.skill is None:
@@ -113,6 +113,8 @@ def from_exception(exc: BaseException, skill: str | None = None) -> SkillFailure
         text = str(exc) or "safety stop"
         code = "arm.emergency_stop" if "emergency" in text.lower() else "arm.protective_stop"
         return safety(code, text, skill=skill)
+    if isinstance(exc, MotionStoppedError):
+        return cancelled(skill=skill)
     if isinstance(exc, UnreachableError):
         return execution("arm.unreachable", str(exc) or "pose out of reach", skill=skill,
                          recovery="re-teach the pose, or check the platform is docked at the "

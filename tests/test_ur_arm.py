@@ -153,3 +153,36 @@ def test_tool_input_is_an_operator_confirm_button(arm, robot):
     assert op.guide(arm, "place the TCP and press the tool button", FreeAxes.ROTATIONS)
     assert ("freedriveMode", [0, 0, 0, 1, 1, 1], [0.0] * 6) in robot.calls
     assert robot.calls[-1] == ("endFreedriveMode",)
+
+
+def test_stop_from_another_thread_ends_a_running_motion(arm, robot):
+    import threading
+
+    from aimm.errors import MotionStoppedError
+
+    robot.motion_duration = 5.0
+    target = arm.pose()
+    target[2, 3] += 0.05
+    threading.Timer(0.1, arm.stop).start()
+    t0 = time.monotonic()
+    with pytest.raises(MotionStoppedError):
+        arm.move_linear(target)
+    assert time.monotonic() - t0 < 2.0
+    assert ("stopL", 2.0) in robot.calls
+    robot.motion_duration = 0.0
+    arm.move_linear(target)  # the next motion runs normally
+
+
+def test_protective_stop_while_moving_is_noticed_by_polling(arm, robot):
+    robot.motion_duration = 0.3
+    robot.protective_stop_after = 0
+    target = arm.pose()
+    with pytest.raises(SafetyStopError, match="moveL interrupted by protective stop"):
+        arm.move_linear(target)
+
+
+def test_a_requested_stop_is_a_cancellation_not_a_fault():
+    from aimm.errors import MotionStoppedError
+    from skills.failures import Category, from_exception
+
+    assert from_exception(MotionStoppedError("moveL stopped on request")).category is Category.CANCELLED

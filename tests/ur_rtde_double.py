@@ -7,6 +7,8 @@ throw (as ur_rtde does after a protective stop).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from aimm.geometry import ur_kinematics as kin
@@ -26,6 +28,9 @@ class FakeRobot:
         self.tool_inputs = [False, False]
         self.watchdog_kicks = 0
         self.freedrive = None
+        self.motion_duration = 0.0  # s an asynchronous motion takes
+        self._progress = -1  # ur_rtde toggles -1/-2 between consecutive async operations
+        self._busy_until = 0.0
 
     @property
     def motions(self) -> list[tuple]:
@@ -34,15 +39,30 @@ class FakeRobot:
     def tcp_pose(self) -> list[float]:
         return T_to_ur(kin.fk(self.q) @ self.tcp)
 
-    def _motion(self, name: str, target, speed, accel) -> bool:
+    def async_progress(self) -> int:
+        return 0 if time.monotonic() < self._busy_until else self._progress
+
+    def _finish_async(self) -> None:
+        self._progress = -2 if self._progress == -1 else -1
+        self._busy_until = time.monotonic() + self.motion_duration
+
+    def stop_motion(self) -> None:
+        self._busy_until = 0.0
+
+    def _motion(self, name: str, target, speed, accel, asynchronous=False) -> bool:
         self.calls.append((name, list(target), speed, accel))
         if not self.connected or self.safety_bits & 0b11111100:
             return False
         if self.protective_stop_after is not None:
             if self.protective_stop_after <= 0:
                 self.safety_bits = 1 << 2  # protective stop: the motion stops half-way
+                if asynchronous:
+                    self._finish_async()
+                    return True  # accepted, then stopped by the safety system while moving
                 return False
             self.protective_stop_after -= 1
+        if asynchronous:
+            self._finish_async()
         if name == "moveJ":
             self.q = np.asarray(target, float)
         else:
@@ -62,16 +82,21 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
             robot.calls.append(("control", host))
 
         def moveJ(self, q, speed=1.05, acceleration=1.4, asynchronous=False):
-            return robot._motion("moveJ", q, speed, acceleration)
+            return robot._motion("moveJ", q, speed, acceleration, asynchronous)
 
         def moveL(self, pose, speed=0.25, acceleration=1.2, asynchronous=False):
-            return robot._motion("moveL", pose, speed, acceleration)
+            return robot._motion("moveL", pose, speed, acceleration, asynchronous)
+
+        def getAsyncOperationProgress(self):
+            return robot.async_progress()
 
         def stopL(self, a=10.0, asynchronous=False):
             robot.calls.append(("stopL", a))
+            robot.stop_motion()
 
         def stopJ(self, a=2.0, asynchronous=False):
             robot.calls.append(("stopJ", a))
+            robot.stop_motion()
 
         def setTcp(self, pose):
             robot.calls.append(("setTcp", list(pose)))

@@ -7,7 +7,11 @@ What this module guards against, all reported by users of ur_rtde:
   a ``SafetyStopError`` or ``DeviceError`` with the reason read from the safety bits;
 - constructors throw after a protective stop or e-stop: retried, then a clear message;
 - after a connection loss the robot's state is unknown: no command is sent until ``reconnect()``
-  has succeeded and a fresh status has been read.
+  has succeeded and a fresh status has been read;
+- a blocking moveL/moveJ holds the calling thread inside C++ until the motion ends, so Ctrl-C
+  could not stop the arm: motions are sent asynchronously and polled, which keeps the caller
+  responsive (``stop()`` from a signal handler or another thread ends the motion) and notices a
+  protective stop or a dropped connection while the arm moves.
 AIMM never clears a protective stop or e-stop itself.
 """
 
@@ -20,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from aimm.errors import DeviceError, SafetyStopError, UnreachableError
+from aimm.errors import DeviceError, MotionStoppedError, SafetyStopError, UnreachableError
 from aimm.geometry.transforms import T_from_ur, T_to_ur
 from primitives.interfaces import Arm, ArmStatus, FreeAxes
 from primitives.ur import safety
@@ -49,7 +53,8 @@ class RTDEClasses:
 class URArm(Arm):
     def __init__(self, host: str, *, classes: RTDEClasses | None = None, frequency: float = -1.0,
                  watchdog_hz: float = 10.0, connect_retries: int = 3, retry_delay: float = 1.0,
-                 tcp: np.ndarray | None = None, name: str = "arm") -> None:
+                 tcp: np.ndarray | None = None, poll_period: float = 0.008,
+                 motion_timeout: float = 120.0, name: str = "arm") -> None:
         self.name = name
         self.host = host
         self._classes = classes or RTDEClasses.real()
@@ -61,6 +66,9 @@ class URArm(Arm):
         self._state_known = False
         self._lost_reason: str | None = None
         self._stop_event = threading.Event()
+        self._stop_requested = threading.Event()
+        self._poll_period = poll_period
+        self._motion_timeout = motion_timeout
         self._connect(connect_retries, retry_delay)
         self._watchdog = threading.Thread(target=self._watch, name=f"ur-watchdog-{host}", daemon=True)
         self._watchdog.start()
@@ -163,17 +171,41 @@ class URArm(Arm):
         raise DeviceError(f"the UR controller refused {what}")
 
     # ------------------------------------------------------------------ Arm
-    def move_joints(self, q, speed: float = 1.05, acceleration: float = 1.4) -> None:
+    def _motion(self, what: str, send) -> None:
         with self._lock:
             self._guard()
-            ok = self._c.moveJ([float(v) for v in np.asarray(q).reshape(6)], speed, acceleration)
-        self._after(bool(ok), "moveJ")
+            self._stop_requested.clear()
+            before = int(self._c.getAsyncOperationProgress())
+            ok = bool(send())
+        self._after(ok, what)
+        deadline = time.monotonic() + self._motion_timeout
+        while True:
+            if self._stop_requested.is_set():
+                raise MotionStoppedError(f"{what} stopped on request")
+            with self._lock:
+                if not self._state_known:
+                    raise DeviceError(f"connection to the UR robot lost during {what}; "
+                                      "robot state unknown")
+                bits = int(self._r.getSafetyStatusBits())
+                progress = int(self._c.getAsyncOperationProgress())
+            msg = safety.stop_message(bits)
+            if msg:
+                raise SafetyStopError(f"{what} interrupted by {msg}")
+            if progress < 0 and progress != before:
+                return
+            if time.monotonic() > deadline:
+                self.stop()
+                raise DeviceError(f"{what} did not finish within {self._motion_timeout:.0f} s; "
+                                  "the arm was stopped")
+            time.sleep(self._poll_period)
+
+    def move_joints(self, q, speed: float = 1.05, acceleration: float = 1.4) -> None:
+        target = [float(v) for v in np.asarray(q).reshape(6)]
+        self._motion("moveJ", lambda: self._c.moveJ(target, speed, acceleration, True))
 
     def move_linear(self, T_base_tcp, speed: float = 0.25, acceleration: float = 1.2) -> None:
-        with self._lock:
-            self._guard()
-            ok = self._c.moveL(T_to_ur(np.asarray(T_base_tcp)), speed, acceleration)
-        self._after(bool(ok), "moveL")
+        target = T_to_ur(np.asarray(T_base_tcp))
+        self._motion("moveL", lambda: self._c.moveL(target, speed, acceleration, True))
 
     def pose(self) -> np.ndarray:
         return T_from_ur(self._r.getActualTCPPose())
@@ -182,7 +214,8 @@ class URArm(Arm):
         return np.asarray(self._r.getActualQ(), dtype=float)
 
     def stop(self) -> None:
-        # No guard: stopping must always be attempted.
+        # No guard and no lock: stopping must always be attempted, from any thread.
+        self._stop_requested.set()
         try:
             self._c.stopL(2.0)
             self._c.stopJ(2.0)
