@@ -50,6 +50,9 @@ class VisionPickParams(SkillParams):
     min_score: float = Field(0.0, ge=0.0, le=1.0)
     deadline: float = Field(5.0, gt=0, le=120.0, description="vision reply timeout per image, s")
     overlap: float = Field(0.25, ge=0.0, lt=0.9, description="tile overlap of the region search")
+    offset: list[float] = Field(default_factory=lambda: [0.0, 0.0], min_length=2, max_length=2,
+                                description="[dx, dy] taught correction added to each located "
+                                            "point (camera mount error seen at teach time), m")
 
 
 def ray_plane_point(T_frame_cam: np.ndarray, ray_cam: np.ndarray, z: float) -> np.ndarray | None:
@@ -164,9 +167,29 @@ class VisionPick(Skill):
         ctx.gripper.open() if ctx.gripper is not None else None
         grasp, _ = teach_pose(ctx, "Guide the open gripper to the grasp height on a part, then "
                                    "confirm")
-        return VisionPickParams(job=str(job), camera=str(opts.get("camera", "zoom")), frame=frame,
-                                start=start, end=end, detection_height=feat[2],
-                                grasp_height=grasp[2])
+        p = VisionPickParams(job=str(job), camera=str(opts.get("camera", "zoom")), frame=frame,
+                             start=start, end=end, detection_height=feat[2], grasp_height=grasp[2])
+        # the part the operator just grasped is where it really is: what the camera says about
+        # it from the start pose gives the correction for the camera mount error
+        return p.model_copy(update={"offset": self.measure_offset(ctx, p, np.asarray(grasp[:2]))})
+
+    def measure_offset(self, ctx, p: VisionPickParams, true_xy: np.ndarray) -> list[float]:
+        """[dx, dy] = true position - located position of a reference part seen from the start."""
+        arm = ctx.arm
+        T_view = ctx.world_model.frame(p.frame) @ T_from_ur(p.start)
+        arm.move_joints(arm.inverse_kinematics(T_view))
+        cands, _ = self.locate(ctx, p.model_copy(update={"offset": [0.0, 0.0]}), T_view)
+        if not cands:
+            raise execution("vision_pick.teach_not_seen", "the vision job does not find the "
+                            "reference part from the start pose", recovery="check the job and "
+                            "the start pose, then teach again", skill=self.name)
+        q = min((c[0] for c in cands), key=lambda q: float(np.linalg.norm(q[:2] - true_xy)))
+        d = np.asarray(true_xy, dtype=float) - q[:2]
+        if np.linalg.norm(d) > 0.02:
+            raise execution("vision_pick.teach_offset", f"the located part is {np.linalg.norm(d) * 1000:.0f} mm "
+                            "from where it was grasped", recovery="check the detection height and the "
+                            "camera calibration, then teach again", skill=self.name)
+        return [round(float(d[0]), 6), round(float(d[1]), 6)]
 
     # ------------------------------------------------------------------ checks
     def preconditions(self, ctx, p: VisionPickParams) -> list[SkillFailure]:
@@ -254,6 +277,7 @@ class VisionPick(Skill):
         for d, r in zip(dets, rays):
             q = ray_plane_point(T_fc, r, p.detection_height)  # step 6 (in the frame)
             if q is not None:
+                q[:2] += p.offset
                 out.append((q, d))
         return out, res
 
@@ -348,3 +372,114 @@ class VisionPick(Skill):
 
     def simulate(self, ctx, p: VisionPickParams) -> None:
         ctx.world_model.held_object = p.object
+
+
+# ---------------------------------------------------------------------------------------------
+# vision_connect: make sure the vision system answers before a task relies on it
+
+
+class VisionConnectParams(SkillParams):
+    start_reference_server: str | None = Field(
+        None, description="job file: start the reference vision server (a separate process) "
+                          "when nothing answers — for demos and labs; relative to the task file")
+    port: int | None = Field(None, ge=0, le=65535, description="port for a started server "
+                             "(0 = any free port; the cell's vision service is updated)")
+    jobs: list[str] = Field(default_factory=list, description="jobs/tests that must exist")
+    timeout: float = Field(10.0, gt=0, le=120.0)
+
+
+_STARTED: list = []  # server processes started by this interpreter (stopped at exit)
+
+
+def _stop_started() -> None:
+    for proc in _STARTED:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except Exception:  # noqa: BLE001
+                proc.kill()
+
+
+def start_reference_server(job_file: str, port: int, timeout: float) -> tuple[object, int]:
+    """Run ``aimm vision-server`` as a separate process; returns (process, bound port)."""
+    import atexit
+    import re
+    import subprocess
+    import sys
+
+    import tempfile
+
+    log = tempfile.NamedTemporaryFile("w+", prefix="aimm-vision-server-", suffix=".log", delete=False)
+    proc = subprocess.Popen([sys.executable, "-u", "-m", "aimm", "vision-server", "--config",
+                             job_file, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True)
+    if not _STARTED:
+        atexit.register(_stop_started)
+    _STARTED.append(proc)
+    import time as _t
+
+    end = _t.monotonic() + timeout
+    text = ""
+    while _t.monotonic() < end:
+        with open(log.name, encoding="utf-8", errors="replace") as f:
+            text = f.read()
+        m = re.search(r"on [\w.:\[\]-]*?:(\d{2,5})\b", text)
+        if m:
+            return proc, int(m.group(1))
+        if proc.poll() is not None:
+            break
+        _t.sleep(0.05)
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    proc.kill()
+    raise execution("vision.start_failed", "the reference vision server did not start: "
+                    + (" / ".join(lines[-3:]) or "no output"),
+                    recovery="run `aimm vision-server --config JOBS --check` to see the problem")
+
+
+class VisionConnect(Skill):
+    name = "vision_connect"
+    description = "Check that the vision system answers (and has the jobs the task needs); " \
+                  "optionally start the reference vision server for a demo."
+    Params = VisionConnectParams
+
+    def execute(self, ctx, p: VisionConnectParams) -> SkillResult:
+        from vision_protocol.errors import VisionError
+
+        started = None
+        try:
+            rtt = ctx.vision().ping(timeout=min(2.0, p.timeout))
+        except (VisionError, OSError, TimeoutError) as e:
+            ctx.close()
+            if not p.start_reference_server:
+                raise vision_failure(e, self.name) from None
+            job_file = p.start_reference_server
+            base = getattr(getattr(ctx, "task", None), "path", None)
+            import os
+
+            if not os.path.isabs(job_file):
+                from tasks import __file__ as tasks_init
+
+                cand = os.path.join(os.path.dirname(tasks_init), "examples", job_file)
+                job_file = cand if os.path.exists(cand) else os.path.abspath(job_file)
+            conf = ctx.cell.services.setdefault("vision", {}) if ctx.cell is not None else {}
+            port = p.port if p.port is not None else int(conf.get("port", 5555))
+            proc, bound = start_reference_server(job_file, port, p.timeout)
+            conf["port"] = bound
+            conf.setdefault("host", "127.0.0.1")
+            started = {"pid": proc.pid, "port": bound, "jobs": job_file}
+            try:
+                rtt = ctx.vision().ping(timeout=p.timeout)
+            except (VisionError, OSError, TimeoutError) as e2:
+                raise vision_failure(e2, self.name) from None
+        jobs = ctx.vision().jobs()
+        have = {j.get("name") if isinstance(j, dict) else str(j)
+                for j in list(jobs.get("detectors", [])) + list(jobs.get("tests", []))}
+        missing = [j for j in p.jobs if j not in have]
+        if missing:
+            raise precondition("vision.missing_job", f"the vision system has no job(s) "
+                               f"{', '.join(missing)}", recovery="load the right job file on "
+                               "the vision system", skill=self.name)
+        ctx.event("vision_connected", rtt_s=rtt, started=started)
+        return SkillResult(message="vision system ready",
+                           outputs={"rtt_ms": rtt * 1000, "started": started})

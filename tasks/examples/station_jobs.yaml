@@ -20,9 +20,9 @@ detectors:
 
 tests:
   caps_in_tray:
-    description: at least two orange caps seen in the tray (tool camera above the tray)
-    tool: blob
-    params: {polarity: light, threshold: 110, min_area_px: 300, max_area_px: 150000, min_circularity: 0.8}
+    description: at least two round caps seen in the tray (tool camera 0.4 m above the tray)
+    tool: circle
+    params: {min_radius_px: 35, max_radius_px: 95, polarity: light, min_contrast: 30, min_score: 0.5}
     pass:
       count: {min: 2}
 

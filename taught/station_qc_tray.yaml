@@ -1,0 +1,14 @@
+skill: quality_control
+schema_version: 1
+version: 1
+taught_at: '2026-12-12T23:52:06Z'
+who: station demo (scripted teaching in sim)
+cell: sim-demo
+frame: qr_station_a
+note: made by tasks/examples/make_station_demo.py (seed 1, station_a)
+params:
+  test: caps_in_tray
+  source: robot_camera
+  camera: zoom
+  pose: [-0.047205, -0.057852, 0.459997, 1.208427, 1.20563, -1.210181]
+  frame: qr_station_a
