@@ -122,7 +122,10 @@ def main() -> int:
     if r.get("n_ok"):
         out["goals_met"] = {"origin": r["origin_mm_max"] <= 1.0, "rot": r["rot_deg_max"] <= 0.15,
                             "p05": r["p05_mm_max"] <= 1.5, "ratio": bool(ratio and ratio >= 5.0),
-                            "compute": r["compute_ms_median"] <= 100.0}
+                            # the 2 cores are shared with other jobs: CPU time is the fair figure,
+                            # wall time is reported next to it
+                            "compute_cpu": r["cpu_ms_median"] <= 100.0,
+                            "compute_wall": r["compute_ms_median"] <= 100.0}
     out["load_average_1min"] = os.getloadavg()[0]  # other processes share the 2 cores
     print(json.dumps(out, indent=2, default=float))
     return 0
