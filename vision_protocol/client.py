@@ -103,9 +103,21 @@ class VisionClient:
         self._ensure_connected()
         return self.server_info
 
+    def _peer_closed(self) -> bool:
+        """True if the server has closed our idle connection (e.g. its idle timeout): detected
+        before sending, so a non-idempotent request is not lost on a dead socket."""
+        sock = self._sock
+        if sock is None or isinstance(sock, ssl.SSLSocket) or self._reading:
+            return False
+        try:
+            r, _, _ = select.select([sock], [], [], 0)
+            return bool(r) and sock.recv(1, socket.MSG_PEEK) == b""
+        except (OSError, ValueError):
+            return True
+
     def _ensure_connected(self) -> int:
         with self._conn_lock:
-            if self._sock is not None and self._broken is None:
+            if self._sock is not None and self._broken is None and not self._peer_closed():
                 return self._gen
             self._close_socket()
             try:
