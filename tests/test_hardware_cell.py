@@ -87,3 +87,32 @@ def test_protective_stop_mid_pick_ends_task_with_safety_message(hw_cell, capsys,
     assert len(robot.motions) == 4 and robot.motions[-1][0] == "moveL"
     assert summary["stopped_at"] == "cap1_pick"
     assert not any(c[0] == "unlockProtectiveStop" for c in robot.calls)
+
+
+def test_teach_with_the_tool_button_on_the_ur_backend(hw_cell, capsys, tmp_path):
+    import threading
+    import time
+
+    cell, robot, _ = hw_cell
+
+    def press_when_guiding():
+        deadline = time.monotonic() + 10
+        while robot.freedrive is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        robot.q = robot.q + [0.1, 0.05, -0.05, 0.0, 0.0, 0.2]  # the operator moves the arm by hand
+        robot.tool_inputs[0] = True
+        time.sleep(0.1)
+        robot.tool_inputs[0] = False
+
+    threading.Thread(target=press_when_guiding, daemon=True).start()
+    code = main(["teach", "move_to", "--as", "by_button", "--cell", str(cell), "--tool-button",
+                 "--taught", str(tmp_path / "taught"), "--json"])
+    assert code == 0, capsys.readouterr().err
+    import numpy as np
+    import yaml
+
+    saved = yaml.safe_load((tmp_path / "taught" / "by_button.yaml").read_text())
+    assert saved["skill"] == "move_to"
+    # the pose where the operator left the arm, read back through getActualTCPPose
+    assert np.allclose(saved["params"]["pose"], robot.tcp_pose(), atol=1e-5)
+    assert ("teachMode",) in robot.calls and ("endTeachMode",) in robot.calls

@@ -26,6 +26,7 @@ def add_run_options(p) -> None:
                                                     "(default $AIMM_RUNS or ./runs)")
     p.add_argument("--operator-script", metavar="FILE",
                    help="answer operator questions from a YAML script instead of the terminal")
+    add_tool_button_option(p)
     p.add_argument("--quiet", action="store_true", help="no per-step lines")
     add_json_flag(p)
 
@@ -42,6 +43,20 @@ def register(sub) -> None:
                    help="continue the last stopped run of this task from its last safe step")
     add_run_options(p)
     p.set_defaults(func=run)
+
+
+def add_tool_button_option(p) -> None:
+    p.add_argument("--tool-button", action="store_true",
+                   help="confirm with the arm's tool digital input 0 (both hands stay on the "
+                        "robot); other questions still go to the terminal or the script")
+
+
+def attach_tool_button(args, cell) -> None:
+    """Put the tool button in front of the operator input, once the arm exists."""
+    if getattr(args, "tool_button", False):
+        from primitives.operator.button import ButtonOperator
+
+        cell.operator = ButtonOperator.from_arm(cell.arm, fallback=cell.operator)
 
 
 def make_operator(args) -> Any:
@@ -76,6 +91,7 @@ def run_task(task_path: str | Path, args) -> int:
     cell = load_cell(args.cell or task.cell, seed=args.seed, operator=operator)
     out = sys.stderr if args.json else sys.stdout
     try:
+        attach_tool_button(args, cell)
         ctx = SkillContext(cell, taught=TaughtStore(task.taught_dir))
         if not args.dry_run:
             ctx.prepare()

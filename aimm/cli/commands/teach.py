@@ -28,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing instance (its previous version is kept)")
     p.add_argument("--operator-script", metavar="FILE", help="scripted operator answers")
+    from aimm.cli.commands.run import add_tool_button_option
+
+    add_tool_button_option(p)
     p.add_argument("--setup", metavar="TASK",
                    help="run this task first in the same session (e.g. the calibration of the "
                         "frame given with --frame)")
@@ -40,7 +43,7 @@ def register(sub) -> None:
 def run(args) -> int:
     import os
 
-    from aimm.cli.commands.run import make_operator
+    from aimm.cli.commands.run import attach_tool_button, make_operator
     from aimm.taught import TaughtRecord, TaughtStore
     from primitives.cell import load_cell
     from skills import registry
@@ -60,6 +63,7 @@ def run(args) -> int:
     operator = make_operator(args)
     cell = load_cell(args.cell, seed=args.seed, operator=operator)
     try:
+        attach_tool_button(args, cell)
         ctx = SkillContext(cell, taught=store)
         ctx.options["frame"] = args.frame
         ctx.prepare()
