@@ -9,7 +9,8 @@ calibrated through the same public entry point (``calibrate_dataset``):
 Goals (issue 5): 10 views, 1.5 mm range noise: rotation <= 0.1 deg, translation <= 2 mm, <= 5 s.
 
 Run: .venv/bin/python benchmarks/bench_laser_camera.py [--seeds 3] [--views 10] [--source sim,synth]
-Prints one JSON document (per source and method: errors per seed, median, max, time, pass).
+Prints one JSON document (per source and method: errors per seed, median, max, time, pass), plus a
+robot-laser section (seed §IV: seed vs refined vs refined with the board-mount fit).
 """
 
 from __future__ import annotations
@@ -121,14 +122,46 @@ def run(sources: list[str], seeds: int, views: int, noise: float) -> dict:
     return out
 
 
+def run_robot_laser(seeds: int, views: int) -> dict:
+    """Robot-laser (seed §IV) on the generator: seed vs refined, with an exact and a 4 mm / 1.5 deg
+    wrong board mount (refined with and without --fit-board-mount)."""
+    from aimm.calibration.robot_laser import calibrate_robot_laser
+    from test_robot_laser import write_robot_dataset
+
+    out: dict = {}
+    cases = [("exact_mount", None), ("mount_4mm_1.5deg", make_T(rot_x(np.deg2rad(1.5)), [0, 0, 0.004]))]
+    for case, err in cases:
+        rows: dict = {"seed": [], "refined": [], "refined+fit_mount": []}
+        for s in range(seeds):
+            with tempfile.TemporaryDirectory(prefix="bench_rl_") as tmp:
+                T_true = write_robot_dataset(Path(tmp), n_views=views, seed=700 + s, mount_error=err)
+                for name, method, fit in (("seed", "seed", False), ("refined", "refined", False),
+                                          ("refined+fit_mount", "refined", True)):
+                    c0 = time.process_time()
+                    res = calibrate_robot_laser(tmp, method, fit_mount=fit)
+                    dt, dr = pose_error(res.T_base_laser, T_true)
+                    rows[name].append({"rotation_deg": float(np.degrees(dr)), "translation_m": dt,
+                                       "cpu_s": time.process_time() - c0})
+        out[case] = {m: {"rotation_deg_median": float(np.median([r["rotation_deg"] for r in v])),
+                         "rotation_deg_max": float(np.max([r["rotation_deg"] for r in v])),
+                         "translation_m_median": float(np.median([r["translation_m"] for r in v])),
+                         "translation_m_max": float(np.max([r["translation_m"] for r in v])),
+                         "cpu_s_median": float(np.median([r["cpu_s"] for r in v]))} for m, v in rows.items()}
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--views", type=int, default=10)
     ap.add_argument("--noise", type=float, default=0.0015)
     ap.add_argument("--source", default="sim,synth")
+    ap.add_argument("--no-robot", action="store_true", help="skip the robot-laser section")
     a = ap.parse_args()
-    print(json.dumps(run([s for s in a.source.split(",") if s], a.seeds, a.views, a.noise), indent=2))
+    doc = run([s for s in a.source.split(",") if s], a.seeds, a.views, a.noise)
+    if not a.no_robot:
+        doc["robot_laser"] = run_robot_laser(a.seeds, a.views)
+    print(json.dumps(doc, indent=2))
     return 0
 
 
