@@ -147,8 +147,43 @@ def bench_sim():
         cell.close()
 
 
+def bench_mount_error():
+    """What the robot gets in its base frame: fused points mapped through the *believed* mounts,
+    against the true surface, for the demo cell as shipped (mounts a few mm off) and as after
+    calibration (0.5 mm residual). Shows why robot-laser / laser-camera calibration matters."""
+    from fused_path_sim import calibrated_cell
+
+    from primitives.cell import load_cell
+    from primitives.sim.raycast import cast
+
+    out = {}
+    for label, make in (("as_shipped_believed_mounts", lambda: load_cell(seed=4)),
+                        ("after_calibration_0.5mm", lambda: calibrated_cell(seed=4, residual=0.0005))):
+        cell = make()
+        try:
+            world = cell.world
+            Tbl, Tbc = cell.T_base_sensor("laser"), cell.T_base_sensor("rgbd")
+            scan = cell.lasers["laser"].scan()
+            frame = cell.cameras["rgbd"].capture()
+            f = fuse(scan, frame.color, frame.intrinsics, invert(Tbc) @ Tbl, T_base_camera=Tbc)
+            T_wc_true = world.T_world_base() @ cell.spec.devices["rgbd"].T_mount_sensor_true
+            intr = frame.intrinsics
+            vv, uu = np.nonzero(f.status == PixelStatus.OK)
+            rays = intr.rays(np.stack([uu, vv], 1).astype(float))
+            hits = cast(world.scene, T_wc_true[:3, 3], rays @ T_wc_true[:3, :3].T)
+            fin = np.isfinite(hits.t)
+            fused_w = transform_points(world.T_world_base() @ Tbc, f.points[vv, uu].astype(float))
+            err = np.linalg.norm(fused_w[fin] - hits.points[fin], axis=1)
+            out[label] = {"base_point_err_median_mm": round(1000 * float(np.median(err)), 2),
+                          "base_point_err_p95_mm": round(1000 * float(np.percentile(err, 95)), 2)}
+        finally:
+            cell.close()
+    return out
+
+
 def main() -> int:
-    out = {"benchmark": "fusion", "repeats": REPEATS, "analytic": bench_analytic(), "sim": bench_sim()}
+    out = {"benchmark": "fusion", "repeats": REPEATS, "analytic": bench_analytic(), "sim": bench_sim(),
+           "sim_mount_error": bench_mount_error()}
     print(json.dumps(out, indent=2))
     return 0
 
