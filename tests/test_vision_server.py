@@ -369,7 +369,7 @@ def test_tls(cert) -> None:
         srv.stop()
 
 
-def test_reconnect_and_retry_rules() -> None:
+def test_reconnect_after_server_restart() -> None:
     srv = VisionServer(None, port=0).start()
     port = srv.port
     c = VisionClient(port=port, timeout=2.0)
@@ -377,17 +377,67 @@ def test_reconnect_and_retry_rules() -> None:
     srv.stop()
     srv = VisionServer(None, port=port).start()
     try:
-        assert c.ping() < 1.0 and c.reconnects == 1  # idempotent: retried on a new connection
+        assert c.ping() < 1.0 and c.reconnects == 1
         srv.stop()
         srv = VisionServer(None, port=port).start()
-        with pytest.raises(ConnectionLost):
-            c.capture("demo_conveyor")  # not idempotent: never retried behind our back
-        assert c.capture("demo_conveyor").shape == (480, 640, 3)  # next call reconnects
+        # the dead connection is noticed before sending: even a capture goes out on a new one
+        assert c.capture("demo_conveyor").shape == (480, 640, 3) and c.reconnects == 2
     finally:
         c.close()
         srv.stop()
     with pytest.raises(ConnectionLost, match="cannot connect"):
         VisionClient(port=port, retries=0).ping()
+
+
+def test_only_idempotent_requests_are_retried() -> None:
+    """A fake server that answers hello, then drops the connection on every other request:
+    ping is sent twice (retried once), capture and camera detect exactly once."""
+    seen: list[str] = []
+    lsock = socket.create_server(("127.0.0.1", 0))
+
+    def serve():
+        while True:
+            try:
+                s, _ = lsock.accept()
+            except OSError:
+                return
+            dec = FrameDecoder()
+            try:
+                while True:
+                    data = s.recv(65536)
+                    if not data:
+                        break
+                    for f in dec.feed(data):
+                        if f.type == "hello":
+                            s.sendall(encode_frame({"type": "hello_result", "id": f.id, "version": 1,
+                                                    "auth": "none", "capabilities": {}}))
+                        else:
+                            seen.append(f.type)
+                            raise ConnectionError
+            except (ConnectionError, OSError):
+                pass
+            s.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    port = lsock.getsockname()[1]
+    try:
+        c = VisionClient(port=port, timeout=2.0)
+        with pytest.raises(ConnectionLost):
+            c.ping()
+        assert seen == ["ping", "ping"]
+        seen.clear()
+        with pytest.raises(ConnectionLost):
+            c.capture("cam")
+        with pytest.raises(ConnectionLost):
+            c.detect("job", camera="cam")
+        assert seen == ["capture", "detect"]
+        seen.clear()
+        with pytest.raises(ConnectionLost):
+            c.detect("job", image=np.zeros((4, 4), np.uint8))  # uploaded image: idempotent
+        assert seen == ["detect", "detect"]
+        c.close()
+    finally:
+        lsock.close()
 
 
 def test_hello_timeout_closes_silent_connections() -> None:
