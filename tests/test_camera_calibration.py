@@ -143,6 +143,13 @@ def test_zoom_table_interpolates_and_round_trips(tmp_path):
     save_zoom_table(p, t)
     back = load_zoom_table(p)
     assert np.allclose(back.at(4000).K, t.at(4000).K)
+    assert np.allclose(back.intrinsics_at(4000).K, t.at(4000).K)
+    from aimm.camera_info import save_camera_info
+
+    save_camera_info(tmp_path / "z0.yaml", cam(500.0, 318, -0.2))
+    (tmp_path / "files.yaml").write_text("zoom_table:\n  entries:\n    - {zoom: 0, camera_info: z0.yaml}\n"
+                                         "    - {zoom: 100, camera_info_file: z0.yaml}\n")
+    assert load_zoom_table(tmp_path / "files.yaml").at(50).fx == pytest.approx(500.0)
     with pytest.raises(ValueError, match="already calibrated"):
         back.add(0, cam(510, 320, 0))
     p.write_text("zoom_table:\n  entries:\n    - zoom: 0\n      camera_info: {image_width: 640}\n")

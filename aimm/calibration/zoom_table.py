@@ -16,6 +16,7 @@ File format (YAML)::
           camera_info: {...ROS camera_info fields...}
         - zoom: 8192
           camera_info_file: cal_8192.yaml   # or a file, relative to the table
+                                            # (``camera_info: cal_8192.yaml`` works too)
 """
 
 from __future__ import annotations
@@ -79,6 +80,10 @@ class ZoomCalibrationTable:
         return CameraIntrinsics(a.width, a.height, K, (1 - w) * Da + w * Db, self.camera_name,
                                 a.distortion_model)
 
+    def intrinsics_at(self, zoom: float) -> CameraIntrinsics:
+        """Same as ``at`` (the name device backends call)."""
+        return self.at(zoom)
+
     def to_dict(self) -> dict:
         return {"zoom_table": {"camera_name": self.camera_name,
                                "entries": [{"zoom": float(z), "camera_info": camera_info_to_dict(c)}
@@ -106,7 +111,9 @@ def load_zoom_table(path: str | Path) -> ZoomCalibrationTable:
         if z in seen:
             raise InputFileError(problem(path, e, "zoom", f"zoom position {z} appears twice"))
         seen.add(z)
-        if "camera_info" in e:
+        if "camera_info" in e and isinstance(e["camera_info"], str):  # a file name, as in cell files
+            cam = load_camera_info(path.parent / e["camera_info"])
+        elif "camera_info" in e:
             cam = camera_info_from_dict(e["camera_info"], path)
         elif "camera_info_file" in e:
             cam = load_camera_info(path.parent / str(e["camera_info_file"]))
