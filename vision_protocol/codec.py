@@ -64,11 +64,19 @@ class Frame:
         return i if isinstance(i, int) and not isinstance(i, bool) else None
 
 
+def _no_constants(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+# Built once: json.dumps/json.loads with options construct a new encoder/decoder on every call.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+_DECODER = json.JSONDecoder(parse_constant=_no_constants)
+
+
 def dumps_header(header: dict[str, Any]) -> bytes:
     """Compact UTF-8 JSON; NaN/Infinity are not JSON and are refused."""
     try:
-        return json.dumps(header, separators=(",", ":"), ensure_ascii=False,
-                          allow_nan=False).encode("utf-8")
+        return _ENCODER.encode(header).encode("utf-8")
     except (TypeError, ValueError) as e:
         raise FrameError(f"header is not JSON-serialisable: {e}") from None
 
@@ -111,15 +119,11 @@ def parse_prelude(buf: bytes | bytearray | memoryview, *, max_frame: int = DEFAU
     return Prelude(version, flags, hlen, plen)
 
 
-def _no_constants(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
-
-
 def parse_header(raw: bytes | bytearray | memoryview) -> dict[str, Any]:
     """Strict JSON object (RFC 8259: no NaN/Infinity), UTF-8."""
     try:
         text = bytes(raw).decode("utf-8")
-        obj = json.loads(text, parse_constant=_no_constants)
+        obj = _DECODER.decode(text)
     except (UnicodeDecodeError, ValueError, RecursionError) as e:
         raise FrameError(f"header is not valid UTF-8 JSON: {str(e)[:120]}") from None
     if not isinstance(obj, dict):
