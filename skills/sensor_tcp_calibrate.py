@@ -155,10 +155,13 @@ class SensorTcpCalibrate(Skill):
         mount translation (accurate to the mount's error: millimetres)."""
         mount = ctx.cell.mounts.get(name) if ctx.cell is not None else None
         T_nom = mount.T_mount_sensor if mount is not None else np.eye(4)
-        last = records[-1]
-        obs = observe_circles(ProfileDataset(records=[last], sphere_radius=R))[0]
-        S = obs.S(1.0) if obs.ok else np.array([0.0, 0.0, 0.15])
-        S[1] = 0.0  # sign unknown yet: the laser plane's closest point to the centre
+        obs = [o for o in observe_circles(ProfileDataset(records=list(records), sphere_radius=R))
+               if o.ok]
+        if not obs:
+            return T_nom[:3, :3] @ np.array([0.0, 0.0, 0.15]) + T_nom[:3, 3]
+        S = obs[-1].S(1.0)
+        sign = _last_sign(obs)
+        S[1] = 0.0 if sign is None else sign * obs[-1].y_abs
         return T_nom[:3, :3] @ S + T_nom[:3, 3]
 
     def _compute(self, ds: ProfileDataset, method: str, repeatability: float) -> SensorTcpResult:
@@ -258,6 +261,24 @@ class SensorTcpCalibrate(Skill):
         if cell is not None and p.profiler in getattr(cell, "mounts", {}):
             cell.set_mount(p.profiler, T_fs)
         ctx.world_model.facts[f"sensor_tcp.{p.profiler}"] = T_to_ur(T_fs)
+
+
+def _last_sign(obs) -> float | None:
+    """Side of the sphere centre the last translation profile cut (the seed's sign logic)."""
+    from aimm.calibration.sensor_tcp import _procrustes, _sync_signs
+
+    if len(obs) < 3:
+        return None
+    P = np.array([o.record.T_base_flange[:3, 3] for o in obs])
+    R_f = obs[0].record.T_base_flange[:3, :3]
+    rel = _sync_signs(obs, P)
+    best = None
+    for g in (1.0, -1.0):
+        S = np.array([o.S(sg) for o, sg in zip(obs, g * rel)])
+        _, rms = _procrustes((P[:-1] - P[1:]) @ R_f, S[1:] - S[:-1])
+        if best is None or rms < best[0]:
+            best = (rms, g * rel[-1])
+    return float(best[1])
 
 
 def summary(res: SensorTcpResult) -> str:

@@ -59,6 +59,10 @@ def taught(tmp_path):
         return real_guide(arm, prompt, free_axes)
 
     op.guide = spy
+    tcps = []
+    real_set_tcp = cell.arm.set_tcp
+    cell.arm.set_tcp = lambda T: (tcps.append(np.array(T)), real_set_tcp(T))[1]
+    cell._test_tcps = tcps
     ctx = SkillContext(cell, operator=op, taught=TaughtStore(tmp_path / "taught"))
     ctx.options.update(n_translation=N_T, n_rotation=N_R)
     skill = SensorTcpCalibrate()
@@ -91,6 +95,11 @@ def test_teach_in_sim_with_locked_axes_sets_the_tcp(taught):
                  str(Path(params.dataset) / "seed.json")]) == 0
     seed = json.loads((Path(params.dataset) / "seed.json").read_text())
     assert pose_error(np.array(seed["T_flange_sensor"]), T_true)[0] < 0.1e-3
+    # before the rotation phase the pivot TCP was put at the sphere (within the mount error)
+    c = cell.world.T_base_obj("cal_sphere")[:3, 3]
+    T_last = ds.records[N_T - 1].T_base_flange
+    c_flange = np.linalg.inv(T_last)[:3, :3] @ c + np.linalg.inv(T_last)[:3, 3]
+    assert np.linalg.norm(cell._test_tcps[0][:3, 3] - c_flange) < 5e-3
     # rotation-phase records were taken while rotating about the provisional TCP at the sphere
     R_rot = [ds.records[i].T_base_flange[:3, :3] for i in range(N_T, N_T + N_R)]
     assert max(math.degrees(np.arccos(np.clip((np.trace(R_rot[0].T @ Ri) - 1) / 2, -1, 1)))
