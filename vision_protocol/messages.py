@@ -346,8 +346,8 @@ def intrinsics_from_dict(d: Any) -> Any:
 
 def check_id(header: dict[str, Any]) -> int:
     rid = header.get("id")
-    if not isinstance(rid, int) or isinstance(rid, bool) or not 0 <= rid <= MAX_ID:
-        raise BadArgument("'id' must be an integer 0..2^53-1")
+    if not isinstance(rid, int) or isinstance(rid, bool) or not 1 <= rid <= MAX_ID:
+        raise BadArgument("'id' must be an integer 1..2^53-1 (0 is reserved for connection errors)")
     return rid
 
 
