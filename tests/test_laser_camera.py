@@ -192,3 +192,23 @@ def test_two_views_are_too_few(tmp_path, dataset, capsys):
             shutil.copy(f, tmp_path / f.name)
     assert main(["calibrate", "laser-camera", str(tmp_path), "--method", "seed"]) == 1
     assert "only 2 usable view(s): need at least 3" in capsys.readouterr().err
+
+
+def test_view_whose_board_moved_between_photo_and_scan_is_dropped_and_named(tmp_path, dataset):
+    d, truth = dataset
+    for f in d.iterdir():
+        if f.suffix == ".ply":
+            np.save(tmp_path / f"{f.stem}.npy", load_points(f))
+        else:
+            shutil.copy(f, tmp_path / f.name)
+    # view_02: the board was bumped 6 cm back after the photo (its laser points moved)
+    T_lb = invert(truth["T_camera_laser"]) @ truth["T_camera_board"][2]
+    pl = Plane.from_pose(T_lb)
+    pts = load_points(tmp_path / "view_02.npy")
+    on = np.abs(pl.distance(pts)) < 0.01
+    pts[on] += 0.06 * pl.oriented_towards().normal * -1
+    np.save(tmp_path / "view_02.npy", pts)
+    res = calibrate_dataset(tmp_path)
+    assert "view_02" in [r["view"] for r in res.views_rejected]
+    assert "disagrees" in next(r["reason"] for r in res.views_rejected if r["view"] == "view_02")
+    assert res.truth_error["translation_m"] < 0.003 and res.truth_error["rotation_deg"] < 0.15

@@ -116,6 +116,41 @@ def refine_point_to_plane(T0: np.ndarray, planes_a: Sequence[Plane], points_b: S
     return make_T(_so3(sol.x[:3], R0), t0 + sol.x[3:])
 
 
+def consistent_views(planes_a: Sequence[Plane], planes_b: Sequence[Plane], rng: np.random.Generator,
+                     max_angle_deg: float = 1.0, max_offset_m: float = 0.01,
+                     trials: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Largest set of views whose plane pairs agree with one transform (closed form from random
+    triples). Returns (inlier mask, angle deg, offset m) of every view against the best model."""
+    import itertools
+
+    k = len(planes_a)
+    if k <= 3:
+        return np.ones(k, bool), np.zeros(k), np.zeros(k)
+    triples = list(itertools.combinations(range(k), 3))
+    if len(triples) > trials:
+        triples = [triples[i] for i in rng.choice(len(triples), trials, replace=False)]
+    best = None
+    for tri in triples:
+        Na = np.array([planes_a[i].normal for i in tri])
+        if np.linalg.svd(Na, compute_uv=False)[-1] < 0.05:  # near-parallel normals: no model
+            continue
+        T = solve_planes_closed_form([planes_a[i] for i in tri], [planes_b[i] for i in tri])
+        ang = np.array([np.degrees(pb.transformed(T).angle_to(pa)) for pa, pb in zip(planes_a, planes_b)])
+        off = np.array([abs(pb.transformed(T).d - pa.d) for pa, pb in zip(planes_a, planes_b)])
+        ok = (ang < max_angle_deg) & (off < max_offset_m)
+        score = (int(ok.sum()), -float(np.sum(off[ok]) + 0.01 * np.sum(ang[ok])))
+        if best is None or score > best[0]:
+            best = (score, ok)
+    if best is None:
+        return np.ones(k, bool), np.zeros(k), np.zeros(k)
+    ok = best[1]
+    # Final verdict against the fit of all consistent views.
+    T = solve_planes_closed_form([planes_a[i] for i in np.flatnonzero(ok)], [planes_b[i] for i in np.flatnonzero(ok)])
+    ang = np.array([np.degrees(pb.transformed(T).angle_to(pa)) for pa, pb in zip(planes_a, planes_b)])
+    off = np.array([abs(pb.transformed(T).d - pa.d) for pa, pb in zip(planes_a, planes_b)])
+    return (ang < max_angle_deg) & (off < max_offset_m), ang, off
+
+
 # --- geometry check -------------------------------------------------------------------------------
 
 def check_normals(normals: np.ndarray, n_min: int = 3, horizontal: Sequence[float] = (1.0, 0.0, 0.0),
@@ -408,23 +443,18 @@ def calibrate_from_observations(obs: list[ViewObservation], cam: CameraIntrinsic
                                  time_s=time.perf_counter() - t_start)
 
     T = solve_planes_closed_form(cam_planes, [v.laser_plane for v in views])
-    # Views whose laser plane disagrees grossly with the camera (wrong patch, bumped board) go.
-    for _ in range(2):
-        bad = []
-        ang = np.array([np.degrees(v.laser_plane.transformed(T).angle_to(p)) for v, p in zip(views, cam_planes)])
-        off = np.array([abs(v.laser_plane.transformed(T).d - p.d) for v, p in zip(views, cam_planes)])
-        lim_a = max(2.0, 5 * np.median(ang))
-        lim_o = max(0.02, 5 * np.median(off))
-        bad = [i for i in range(len(views)) if ang[i] > lim_a or off[i] > lim_o]
-        if not bad or len(views) - len(bad) < 3:
-            break
-        for i in bad:
+    # Views whose laser plane disagrees grossly with the camera (wrong patch, board bumped between
+    # photo and scan) go. A least-squares fit over all views would spread one bad view's error over
+    # the others and hide it, so consensus is sought over minimal triples of views, RANSAC-style.
+    ok, ang, off = consistent_views(cam_planes, [v.laser_plane for v in views], rng)
+    if ok.sum() >= 3 and not ok.all():
+        for i in np.flatnonzero(~ok):
             rejected.append({"view": views[i].name, "reason": f"laser plane disagrees with the camera's "
                              f"({ang[i]:.1f} deg, {off[i] * 1000:.0f} mm): wrong patch or board moved"})
-        views = [v for i, v in enumerate(views) if i not in bad]
+        views = [v for v, good in zip(views, ok) if good]
         cam_planes = [v.camera_plane for v in views]
         warnings = check_normals(np.array([p.normal for p in cam_planes]))
-        T = solve_planes_closed_form(cam_planes, [v.laser_plane for v in views])
+    T = solve_planes_closed_form(cam_planes, [v.laser_plane for v in views])
 
     # Re-select board points inside the predicted outline (drops mixed edge beams).
     pts = []
