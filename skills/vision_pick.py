@@ -48,6 +48,9 @@ class VisionPickParams(SkillParams):
     force: float = Field(40.0, gt=0, le=300.0)
     speed: float = Field(0.25, gt=0, le=3.0)
     min_score: float = Field(0.0, ge=0.0, le=1.0)
+    border_margin_px: float = Field(8.0, ge=0.0, description="a detection whose extent comes "
+                                    "this close to the image border is not valid (cut off: its "
+                                    "centre is biased); the camera steps on instead")
     deadline: float = Field(5.0, gt=0, le=120.0, description="vision reply timeout per image, s")
     overlap: float = Field(0.25, ge=0.0, lt=0.9, description="tile overlap of the region search")
     offset: list[float] = Field(default_factory=lambda: [0.0, 0.0], min_length=2, max_length=2,
@@ -269,7 +272,14 @@ class VisionPick(Skill):
         T_bf = ctx.world_model.frame(p.frame)
         T_base_cam = np.asarray(ctx.cell.T_base_sensor(p.camera), dtype=float)
         T_fc = invert(T_bf) @ T_base_cam
-        dets = [d for d in res.detections if d.score >= p.min_score]
+        h_img, w_img = img.shape[:2]
+
+        def inside(d) -> bool:
+            hw, hh = ((d.size[0] / 2.0, d.size[1] / 2.0) if d.size else (0.0, 0.0))
+            r = max(hw, hh) + p.border_margin_px
+            return r <= d.u <= w_img - 1 - r and r <= d.v <= h_img - 1 - r
+
+        dets = [d for d in res.detections if d.score >= p.min_score and inside(d)]
         if not dets:
             return [], res
         rays = intr.rays(np.array([[d.u, d.v] for d in dets]))  # undistorted (Table 1 step 5)

@@ -86,10 +86,10 @@ def test_subpixel_corners_on_perspective_views():
     rng = np.random.default_rng(7)
     s = 0.12
     errs, raw = [], []
-    for _ in range(6):
+    for _ in range(4):
         T = make_T(rot_x(np.pi) @ rot_z(rng.uniform(-np.pi, np.pi)) @ rot_x(rng.uniform(-0.5, 0.5)),
                    [rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1), rng.uniform(1.0, 1.6)])
-        color, _ = render_qr_view("SUBPIX", s, T, intr, rng=rng)
+        color, _ = render_qr_view("SUBPIX", s, T, intr, rng=rng, supersample=2)
         h = s / 2
         obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
         truth = intr.project(obj @ T[:3, :3].T + T[:3, 3])

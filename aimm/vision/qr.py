@@ -209,6 +209,7 @@ def decode_qr(image: np.ndarray, *, expected_text: str | None = None, refine: bo
                                      backend="zbar", variant="half"))
         if not found or (expected_text is not None and not any(d.text == expected_text for d in found)):
             found = []
+    extra_after_other = 0
     for vname, vimg, scale in (variants if not found else ()):
         for backend in backends:
             if backend == "zbar":
@@ -228,6 +229,12 @@ def decode_qr(image: np.ndarray, *, expected_text: str | None = None, refine: bo
                 break
         if found and (expected_text is None or any(d.text == expected_text for d in found)):
             break
+        if found:
+            # another code reads fine but not the expected one: two more variants at most (a
+            # second, harder code in view), not the whole list
+            extra_after_other += 1
+            if extra_after_other > 2:
+                break
     if refine:
         for d in found:
             rc, modules, ok = refine_corners(gray, d.raw_corners)
