@@ -26,8 +26,10 @@ sysdeps:
 	    || echo "warning: could not install$$missing"; fi; \
 	else echo "note: not root, skipping system packages (libzbar0, socat)"; fi
 
+# the seed paper's station scenario (dock, QR calibration, switch, vision pick, QC); the
+# vision server runs as a separate process. `aimm demo --list` shows the other examples.
 demo: $(STAMP)
-	$(VENV)/bin/aimm demo
+	$(VENV)/bin/aimm demo station_demo
 
 test: $(STAMP)
 	@$(PY) -m pytest -q -p no:cacheprovider; rc=$$?; \
