@@ -89,3 +89,16 @@ def test_dataset_errors_name_file_and_line(tmp_path):
         "views:\n  - {name: view_00, T_base_flange: [0, 0, 0.5, 0, 0, 0]}\n")
     with pytest.raises(InputFileError, match=r"robot_laser.yaml:4.*view_00.ply"):
         calibrate_robot_laser(tmp_path)
+
+
+def test_view_with_a_wrong_flange_pose_is_dropped(tmp_path):
+    import yaml
+
+    T_true = write_robot_dataset(tmp_path, seed=4)
+    doc = yaml.safe_load((tmp_path / "robot_laser.yaml").read_text())
+    doc["views"][3]["T_base_flange"][2] += 0.05  # recorded 5 cm off
+    (tmp_path / "robot_laser.yaml").write_text(yaml.safe_dump(doc))
+    res = calibrate_robot_laser(tmp_path)
+    assert [r["view"] for r in res.views_rejected] == ["view_03"]
+    dt, dr = pose_error(res.T_base_laser, T_true)
+    assert dt < 0.003 and np.degrees(dr) < 0.15

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from aimm.calibration.board_plane import find_board_planes
-from aimm.calibration.laser_camera import (_so3, check_normals, refine_point_to_plane,
+from aimm.calibration.laser_camera import (_so3, check_normals, consistent_views, refine_point_to_plane,
                                            solve_planes_closed_form, solve_planes_seed)
 from aimm.errors import CalibrationError, InputFileError
 from aimm.geometry.planes import Plane
@@ -187,6 +187,21 @@ def calibrate_robot_laser(folder: str | Path, method: str = "refined", fit_mount
         if best is None or rms < best[0]:
             best = (rms, T, bp, sign)
     _, T, bp, sign = best
+    # A view whose flange pose was recorded wrong (or whose patch is not the board) is dropped by
+    # consensus over triples of views, as in the laser-camera calibration.
+    ok, ang, off = consistent_views(bp, laser_planes, rng)
+    if ok.sum() >= 3 and not ok.all():
+        for i in np.flatnonzero(~ok):
+            rejected.append({"view": used[i][0], "reason": f"board plane from the arm and from the laser "
+                             f"disagree ({ang[i]:.1f} deg, {off[i] * 1000:.0f} mm): wrong flange pose?"})
+        keep = np.flatnonzero(ok)
+        used = [used[i] for i in keep]
+        bp = [bp[i] for i in keep]
+        laser_planes = [laser_planes[i] for i in keep]
+        pts = [pts[i] for i in keep]
+        warnings = check_normals(np.array([p.normal for p in laser_planes]), horizontal=(0.0, 1.0, 0.0),
+                                 vertical=(0.0, 0.0, 1.0), viewer="the laser")
+        T = solve_planes_seed(bp, laser_planes) if method == "seed" else solve_planes_closed_form(bp, laser_planes)
     T_fb_est = None
     if method == "refined":
         if fit_mount:
