@@ -456,36 +456,31 @@ class VisionConnect(Skill):
     def execute(self, ctx, p: VisionConnectParams) -> SkillResult:
         from vision_protocol.errors import VisionError
 
+        def probe() -> tuple[float, list[str]]:
+            rtt = ctx.vision().ping(timeout=min(2.0, p.timeout))
+            jobs = ctx.vision().jobs(timeout=p.timeout)
+            have = {j.get("name") if isinstance(j, dict) else str(j)
+                    for j in list(jobs.get("detectors", [])) + list(jobs.get("tests", []))}
+            return rtt, [j for j in p.jobs if j not in have]
+
         started = None
         try:
-            rtt = ctx.vision().ping(timeout=min(2.0, p.timeout))
+            rtt, missing = probe()
+            problem: Exception | None = None
         except (VisionError, OSError, TimeoutError) as e:
             ctx.close()
-            if not p.start_reference_server:
-                raise vision_failure(e, self.name) from None
-            job_file = p.start_reference_server
-            base = getattr(getattr(ctx, "task", None), "path", None)
-            import os
-
-            if not os.path.isabs(job_file):
-                from tasks import __file__ as tasks_init
-
-                cand = os.path.join(os.path.dirname(tasks_init), "examples", job_file)
-                job_file = cand if os.path.exists(cand) else os.path.abspath(job_file)
-            conf = ctx.cell.services.setdefault("vision", {}) if ctx.cell is not None else {}
-            port = p.port if p.port is not None else int(conf.get("port", 5555))
-            proc, bound = start_reference_server(job_file, port, p.timeout)
-            conf["port"] = bound
-            conf.setdefault("host", "127.0.0.1")
-            started = {"pid": proc.pid, "port": bound, "jobs": job_file}
+            rtt, missing, problem = 0.0, list(p.jobs), e
+        if (problem is not None or missing) and p.start_reference_server:
+            # nothing answers, or a server without our jobs: run the reference server ourselves
+            started = self._start(ctx, p)
             try:
-                rtt = ctx.vision().ping(timeout=p.timeout)
+                rtt, missing = probe()
+                problem = None
             except (VisionError, OSError, TimeoutError) as e2:
-                raise vision_failure(e2, self.name) from None
-        jobs = ctx.vision().jobs()
-        have = {j.get("name") if isinstance(j, dict) else str(j)
-                for j in list(jobs.get("detectors", [])) + list(jobs.get("tests", []))}
-        missing = [j for j in p.jobs if j not in have]
+                ctx.close()
+                problem = e2
+        if problem is not None:
+            raise vision_failure(problem, self.name)
         if missing:
             raise precondition("vision.missing_job", f"the vision system has no job(s) "
                                f"{', '.join(missing)}", recovery="load the right job file on "
@@ -493,3 +488,20 @@ class VisionConnect(Skill):
         ctx.event("vision_connected", rtt_s=rtt, started=started)
         return SkillResult(message="vision system ready",
                            outputs={"rtt_ms": rtt * 1000, "started": started})
+
+    def _start(self, ctx, p: VisionConnectParams) -> dict:
+        import os
+
+        job_file = p.start_reference_server
+        if not os.path.isabs(job_file):
+            from tasks import __file__ as tasks_init
+
+            cand = os.path.join(os.path.dirname(tasks_init), "examples", job_file)
+            job_file = cand if os.path.exists(cand) else os.path.abspath(job_file)
+        conf = ctx.cell.services.setdefault("vision", {}) if ctx.cell is not None else {}
+        port = p.port if p.port is not None else 0
+        ctx.close()
+        proc, bound = start_reference_server(job_file, port, p.timeout)
+        conf["port"] = bound
+        conf["host"] = "127.0.0.1"
+        return {"pid": proc.pid, "port": bound, "jobs": job_file}

@@ -57,3 +57,23 @@ def test_unknown_test_is_an_error_not_a_fail(env):
         QualityControl().run(ctx, QualityControlParams(test="no_such_test", source="server_camera",
                                                         camera=""))
     assert e.value.code in ("qc.error", "vision.error") and e.value.category is Category.EXECUTION
+
+
+def test_server_down_is_a_categorised_failure_not_a_hang():
+    import socket
+    import time
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    cell = load_cell(seed=4)
+    cell.services["vision"] = {"host": "127.0.0.1", "port": port, "timeout": 1.0}
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(SkillFailure) as e:
+            QualityControl().run(SkillContext(cell), QualityControlParams(
+                test="caps_in_tray", source="server_camera", camera="", deadline=1.0))
+        assert e.value.code == "vision.unavailable" and time.monotonic() - t0 < 20
+    finally:
+        cell.close()

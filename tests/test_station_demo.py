@@ -54,3 +54,28 @@ def test_station_demo_by_sim_truth(tmp_path, seed):
     finally:
         cell.close()
         vp._stop_started()
+
+
+def test_vision_connect_replaces_a_server_without_the_jobs(tmp_path):
+    """Something else answers on the configured port without our jobs: start our own server."""
+    from skills.vision_pick import VisionConnect, VisionConnectParams
+    from vision_protocol.server import VisionServer
+
+    other = VisionServer(None, port=0).start()  # C's example job file: no rotor_caps_sim
+    cell = load_cell(seed=3)
+    cell.services["vision"] = {"host": "127.0.0.1", "port": other.port, "timeout": 5.0}
+    try:
+        ctx = SkillContext(cell)
+        with pytest.raises(Exception) as e:
+            VisionConnect().run(ctx, VisionConnectParams(jobs=["rotor_caps_sim"]))
+        assert getattr(e.value, "code", "") == "vision.missing_job"
+        r = VisionConnect().run(ctx, VisionConnectParams(jobs=["rotor_caps_sim"], port=0,
+                                                         start_reference_server="station_jobs.yaml"))
+        assert r.outputs["started"]["port"] != other.port
+        assert cell.services["vision"]["port"] == r.outputs["started"]["port"]
+        assert "rotor_caps_sim" in str(ctx.vision().jobs())
+        ctx.close()
+    finally:
+        cell.close()
+        other.stop()
+        vp._stop_started()
