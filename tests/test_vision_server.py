@@ -198,6 +198,20 @@ def test_frame_errors_answered_then_closed(server, junk: bytes, code) -> None:
         assert c.ping() < 1.0
 
 
+def test_newer_client_negotiates_down_to_v1(server) -> None:
+    r = Raw(server.port, hello=False)
+    r.send({"type": "hello", "id": 1, "versions": [3, 1, 2], "client": "future/9", "feature_x": True})
+    h = r.recv().header
+    assert h["type"] == "hello_result" and h["version"] == 1
+    r.send({"type": "ping", "id": 2, "new_optional_field": [1, 2]})
+    assert r.recv().header["type"] == "ping_result"
+    r.send({"type": "subscribe_results", "id": 3})  # a v1.x message this server does not know
+    assert r.recv().header["code"] == ErrorCode.UNKNOWN_TYPE
+    r.send({"type": "ping", "id": 4})  # ... and the connection is still fine
+    assert r.recv().id == 4
+    r.close()
+
+
 def test_hello_without_common_version(server) -> None:
     r = Raw(server.port, hello=False)
     r.send({"type": "hello", "id": 1, "versions": [2, 3]})
