@@ -2,8 +2,9 @@
 
 The tool camera's images go over loopback TCP to the reference vision server (blob detector of
 tasks/examples/station_jobs.yaml). Side by side on the same placements: ``table1`` (the seed
-paper's algorithm exactly) and ``taught_offset`` (the same plus the correction measured at teach
-time on one reference part, which absorbs the camera-mount error the software does not know).
+paper's algorithm exactly), ``taught_offset`` (the same plus the correction measured at teach
+time on one reference part, which absorbs the camera-mount error the software does not know) and
+``region`` (a taught polygon searched with the automatic camera pattern, nearest first).
 Goals (issue 4): >= 99 % picked, pick position error <= 2 mm. Prints JSON.
 """
 
@@ -65,7 +66,12 @@ def main() -> int:
     # teach: one reference part, grasped by the operator where it really is
     ref = place(0.35, -0.52, 0.0)
     offset = skill.measure_offset(ctx, p, ref[:2])
-    variants = {"table1": p, "taught_offset": p.model_copy(update={"offset": offset})}
+    variants = {"table1": p, "taught_offset": p.model_copy(update={"offset": offset}),
+                # beyond the paper: a taught polygon with the automatic search pattern
+                "region": p.model_copy(update={"offset": offset, "end": None,
+                                               "start": [0.32, -0.594, 0.25, *DOWN],
+                                               "region": [[0.22, -0.58], [0.52, -0.58],
+                                                          [0.52, -0.46], [0.22, -0.46]]})}
     rng = np.random.default_rng(a.seed)
     placements = [(rng.uniform(0.24, 0.50), rng.uniform(-0.56, -0.48), rng.uniform(-np.pi, np.pi))
                   for _ in range(a.trials)]
