@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from aimm.calibration.qr_frame import QRCalibrationError, estimate_qr_frame, point_error_at  # noqa: E402
 from aimm.geometry.camera import CameraIntrinsics  # noqa: E402
-from aimm.geometry.transforms import make_T, pose_error, rot_x, rot_y, rot_z, rotvec_to_matrix  # noqa: E402
+from aimm.geometry.transforms import make_T, pose_error, rot_x, rot_z, rotvec_to_matrix  # noqa: E402
 from primitives.sim.render import StructuredLightModel, render  # noqa: E402
 from primitives.sim.scene import Material, Plane, Scene  # noqa: E402
 from primitives.sim.textures import qr_texture  # noqa: E402

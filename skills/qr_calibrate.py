@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import Field
 
 from aimm.calibration.qr_frame import QRCalibrationError, estimate_qr_frame
-from aimm.geometry.transforms import T_from_ur, T_to_ur, invert, pose_error
+from aimm.geometry.transforms import T_from_ur, T_to_ur, pose_error
 from aimm.vision.qr import decode_qr
 from skills.base import PoseVector, Skill, SkillParams, SkillResult
 from skills.failures import SkillFailure, execution, precondition
@@ -162,4 +162,4 @@ class QRCalibrate(Skill):
         ctx.world_model.set_frame(p.frame, T, source=self.name + " (dry run)")
 
 
-__all__ = ["QRCalibrate", "QRCalibrateParams", "invert"]
+__all__ = ["QRCalibrate", "QRCalibrateParams"]
