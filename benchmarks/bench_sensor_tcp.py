@@ -15,7 +15,9 @@ for the joint method alone, which the seed cannot use):
   synth        the independent exact generator (aimm.calibration.sensor_tcp_dataset), 38.1 mm
                sphere, same pose error model as sim+pose.
 
-Prints one JSON document. Usage: .venv/bin/python benchmarks/bench_sensor_tcp.py [--trials N]
+Time: wall ``time_s`` and process CPU ``cpu_s`` (the goal is checked on CPU time: the shared
+2-core machine is usually loaded by other jobs, which inflates wall time). For the joint method
+the time includes computing its seed start (what the CLI does). Prints one JSON document. Usage: .venv/bin/python benchmarks/bench_sensor_tcp.py [--trials N]
 """
 
 from __future__ import annotations
@@ -82,17 +84,17 @@ def synth_records(seed: int, n_t: int, n_r: int, n_f: int):
 
 def run_methods(ds: ProfileDataset, T_true: np.ndarray, methods: tuple[str, ...]) -> dict:
     out = {}
-    seed = None
     for m in methods:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if m == "seed":
-            res = seed = calibrate_seed(ds)
-        else:
-            res = calibrate_joint(ds, seed=seed)
+            res = calibrate_seed(ds)
+        else:  # what `aimm calibrate sensor-tcp` does: the seed start is part of the cost
+            res = calibrate_joint(ds)
         dt = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         et, er = pose_error(res.T_flange_sensor, T_true)
         out[m] = {"translation_error_mm": et * 1e3, "rotation_error_deg": math.degrees(er),
-                  "time_s": dt, "rms_um": res.rms_m * 1e6, "records_used": res.records_used,
+                  "time_s": dt, "cpu_s": cpu, "rms_um": res.rms_m * 1e6, "records_used": res.records_used,
                   "points_used": res.points_used}
         if res.uncertainty:
             out[m]["std_translation_mm"] = res.uncertainty["std_translation_norm_m"] * 1e3
@@ -111,13 +113,14 @@ def summarise(rows: list[dict], method: str) -> dict:
 
     s = {"trials": len(vals), "translation_error_mm": stat("translation_error_mm"),
          "rotation_error_deg": stat("rotation_error_deg"), "time_s": stat("time_s"),
+         "cpu_s": stat("cpu_s"),
          "rms_um": stat("rms_um")["mean"]}
     if "std_translation_mm" in vals[0]:
         s["reported_std_translation_mm"] = stat("std_translation_mm")["mean"]
         s["reported_std_rotation_deg"] = stat("std_rotation_deg")["mean"]
     s["meets_goals"] = bool(s["translation_error_mm"]["max"] <= GOAL_T * 1e3
                             and s["rotation_error_deg"]["max"] <= GOAL_R
-                            and s["time_s"]["max"] <= GOAL_S)
+                            and s["cpu_s"]["max"] <= GOAL_S)
     return s
 
 
