@@ -50,6 +50,7 @@ class StepStats:
     ok: int = 0
     failed: int = 0
     skipped: int = 0
+    stopped: int = 0  # cut short by Ctrl-C / a stop request: neither a run nor a failure
     retries: int = 0
     first_pass: int = 0
     wall: list[float] = field(default_factory=list)
@@ -60,6 +61,7 @@ class StepStats:
         n = len(self.wall)
         return {"id": self.id, "skill": self.skill, "use": self.use, "runs": self.runs,
                 "ok": self.ok, "failed": self.failed, "skipped": self.skipped,
+                "stopped": self.stopped,
                 "retries": self.retries,
                 "first_pass_yield": (self.first_pass / self.runs) if self.runs else None,
                 "mean_s": sum(self.wall) / n if n else None, "total_s": sum(self.wall),
@@ -115,6 +117,7 @@ class RunSummary:
                 if self.sim_cycles else None,
                 "successes": succ, "failures": fail,
                 "skipped": sum(s.skipped for s in self.steps.values()),
+                "stopped": sum(s.stopped for s in self.steps.values()),
                 "steps": [s.to_dict() for s in self.steps.values()],
                 "skills": self.by_skill(),
                 "failure": self.failure, "stopped_at": self.stopped_at, "log": self.log,
@@ -214,7 +217,8 @@ class Runner:
             self.summary.duration_s = time.perf_counter() - t0
             s1 = ctx.now()
             self.summary.sim_duration_s = (s1 - s0) if ctx._sim_clock() is not None else None
-            if not self.summary.cycles:
+            if not self.summary.cycles and self.summary.status == "completed":
+                # a task without a top-level repeat is one cycle; a cut-short run is none
                 self.summary.cycles = [self.summary.duration_s]
                 if self.summary.sim_duration_s is not None:
                     self.summary.sim_cycles = [self.summary.sim_duration_s]
@@ -448,6 +452,17 @@ class Runner:
         wall = (time.perf_counter() - t0) if t0 else 0.0
         sim_now = self.ctx._sim_clock()
         sim = (sim_now - s0) if (sim_now is not None and s0 is not None) else None
+        self.log.write("step_end", id=step.id, start_seq=start_seq, outcome=outcome,
+                       attempts=attempt + 1, wall_s=wall, sim_s=sim,
+                       code=f.code if f else None, category=f.category.value if f else None)
+        self._log_world()
+        label = f"{step.id} ({step.skill})" if step.id != step.skill else step.id
+        if outcome == "cancelled":
+            # an operator's stop says nothing about the step: kept out of yield, times, failures
+            stats.stopped += 1
+            self._say(f"  ■ {label} stopped after {wall * 1000:.1f} ms"
+                      + (f" — {f.message}" if f else ""))
+            return
         stats.runs += 1
         if outcome == "ok":
             stats.ok += 1
@@ -463,13 +478,7 @@ class Runner:
         stats.wall.append(wall)
         if sim is not None:
             stats.sim.append(sim)
-        self.log.write("step_end", id=step.id, start_seq=start_seq, outcome=outcome,
-                       attempts=attempt + 1, wall_s=wall, sim_s=sim,
-                       code=f.code if f else None, category=f.category.value if f else None)
-        self._log_world()
-        mark = {"ok": "✓", "skipped": "↷", "failed": "✗", "cancelled": "■",
-                "safety_stop": "⚠"}[outcome]
-        label = f"{step.id} ({step.skill})" if step.id != step.skill else step.id
+        mark = {"ok": "✓", "skipped": "↷", "failed": "✗", "safety_stop": "⚠"}[outcome]
         tail = f" sim {sim:.2f} s" if sim is not None else ""
         why = f" — {f.code}: {f.message}" if f else ""
         self._say(f"  {mark} {label} {wall * 1000:.1f} ms{tail}{why}")
@@ -640,25 +649,30 @@ class _WatchedOperator:
 def print_summary(summary: RunSummary, console: Any = None) -> None:
     """The end-of-run table: per step runs, outcomes, first-pass yield, times; then cycle time."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     c = console or Console()
     d = summary.to_dict()
-    title = f"{summary.task}: {summary.status.replace('_', ' ')}"
+    # step ids, codes and messages are user text: '[arm.unreachable]' is not rich markup
+    title = escape(f"{summary.task}: {summary.status.replace('_', ' ')}")
     t = Table(title=title, title_justify="left", pad_edge=False)
     rows = d["steps"]
     show_skip = any(r["skipped"] for r in rows)
+    show_stop = any(r["stopped"] for r in rows)
     show_retry = any(r["retries"] for r in rows)
     show_sim = any(r["mean_sim_s"] is not None for r in rows)
     cols = ["step", "skill", "runs", "ok", "fail"] + (["skip"] if show_skip else []) \
+        + (["stop"] if show_stop else []) \
         + (["retry"] if show_retry else []) + ["1st", "wall"] + (["sim"] if show_sim else [])
     for col in cols:
         t.add_column(col, justify="left" if col in ("step", "skill") else "right",
                      no_wrap=True)
     for s in rows:
         fp = f"{s['first_pass_yield'] * 100:.0f}%" if s["first_pass_yield"] is not None else "-"
-        cells = {"step": s["id"], "skill": s["skill"], "runs": str(s["runs"]), "ok": str(s["ok"]),
+        cells = {"step": escape(s["id"]), "skill": escape(s["skill"]), "runs": str(s["runs"]), "ok": str(s["ok"]),
                  "fail": str(s["failed"]), "skip": str(s["skipped"]),
+                 "stop": str(s["stopped"]),
                  "retry": str(s["retries"]), "1st": fp,
                  "wall": f"{s['mean_s'] * 1000:.1f}ms" if s["mean_s"] is not None else "-",
                  "sim": f"{s['mean_sim_s']:.2f}s" if s["mean_sim_s"] is not None else "-"}
@@ -671,16 +685,19 @@ def print_summary(summary: RunSummary, console: Any = None) -> None:
             + (f" (sim {d['sim_cycle_time_s']:.2f} s)" if d["sim_cycle_time_s"] is not None
                else "")
             + f"   successes: {d['successes']}   failures: {d['failures']}"
-            + f"   skipped: {d['skipped']}   total: {d['duration_s']:.2f} s")
+            + f"   skipped: {d['skipped']}"
+            + (f"   stopped: {d['stopped']}" if d["stopped"] else "")
+            + f"   total: {d['duration_s']:.2f} s")
     c.print(line)
+    # soft_wrap: a FILE:LINE message stays on one line in pipes and logs (grep, editors)
     if summary.failure:
         f = summary.failure
-        c.print(f"[bold red]{f['category']} failure[/bold red] at step '{summary.stopped_at}': "
-                f"[{f['code']}] {f['message']}")
+        c.print(f"[bold red]{escape(f['category'])} failure[/bold red] at step "
+                + escape(f"'{summary.stopped_at}': [{f['code']}] {f['message']}"), soft_wrap=True)
         if f.get("recovery"):
-            c.print(f"what to do: {f['recovery']}")
+            c.print(escape(f"what to do: {f['recovery']}"), soft_wrap=True)
     for p in summary.problems:
-        c.print(f"[red]{p['file']}:{p['line']}[/red]: step '{p['step']}': [{p['code']}] "
-                f"{p['message']}")
+        c.print(f"[red]{escape(str(p['file']))}:{p['line']}[/red]: "
+                + escape(f"step '{p['step']}': [{p['code']}] {p['message']}"), soft_wrap=True)
     if summary.log:
-        c.print(f"run log: {summary.log}")
+        c.print(escape(f"run log: {summary.log}"), soft_wrap=True)

@@ -198,6 +198,10 @@ def test_sigint_stops_safely_and_resume_continues(folder: Path) -> None:
         assert s.status == "stopped" and s.stopped_at == "long"
         assert cell.arm.stops >= 1  # the arm was told to stop at once
         assert s.steps["pick_a"].runs == 0
+        # a stop is not a failure of the step: out of runs, yield and the cycle time
+        long = s.to_dict()["steps"][1]
+        assert (long["stopped"], long["runs"], long["failed"]) == (1, 0, 0)
+        assert s.to_dict()["failures"] == 0 and s.to_dict()["cycles"] == 0
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
         s2, cell2, _ = run(folder, p, cell, resume=True)
         assert s2.status == "completed"
@@ -267,3 +271,25 @@ def test_warns_about_records_taught_on_another_cell(folder: Path) -> None:
     s, _, _ = run(folder, p)
     warn = [e for e in events(s) if e["event"] == "warning"]
     assert s.status == "completed" and warn and warn[0]["taught_cell"] == "cell-b"
+
+
+def test_printed_summary_keeps_codes_and_one_line_problems(folder: Path) -> None:
+    """Codes like '[arm.unreachable]' are text, not rich markup; FILE:LINE lines don't wrap."""
+    import io
+
+    from rich.console import Console
+
+    from tasks.runner import print_summary
+
+    p = write_task(folder, "steps:\n  - {id: '[odd] id', skill: move_to, use: far}\n")
+    s, _, _ = run(folder, p, dry_run=True)
+    buf = io.StringIO()
+    print_summary(s, Console(file=buf, width=60, color_system=None))
+    out = buf.getvalue()
+    line = next(ln for ln in out.splitlines() if ln.startswith(f"{p}:4:"))
+    assert "[arm.unreachable]" in line and line.rstrip().endswith("m in base)")
+    assert "[odd] id" in out
+    s, _, _ = run(folder, p)
+    buf = io.StringIO()
+    print_summary(s, Console(file=buf, width=60, color_system=None))
+    assert "at step '[odd] id': [arm.unreachable]" in buf.getvalue()

@@ -18,6 +18,8 @@ def run(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from rich.markup import escape
+
     from skills import registry
 
     if args.name:
@@ -27,7 +29,7 @@ def run(args) -> int:
             emit_json(info)
             return 0
         c = Console()
-        c.print(f"[bold]{cls.name}[/bold] — {cls.description}")
+        c.print(f"[bold]{escape(cls.name)}[/bold] — {escape(cls.description)}")
         c.print(f"module {info['module']}, schema version {cls.schema_version}, "
                 f"teachable: {'yes' if cls.teachable else 'no'}, needs: "
                 f"{', '.join(cls.needs) or 'nothing'}")
@@ -39,8 +41,10 @@ def run(args) -> int:
                 str(a.get("type", a.get("$ref", "?"))) for a in prop.get("anyOf", []))
             if "enum" in prop:
                 typ = " | ".join(map(str, prop["enum"]))
-            t.add_row(name, str(typ), "required" if name in required else repr(prop.get("default")),
-                      prop.get("description", ""))
+            # descriptions hold '[x, y, z, rx, ry, rz]': text, not rich markup
+            t.add_row(name, escape(str(typ)),
+                      "required" if name in required else escape(repr(prop.get("default"))),
+                      escape(prop.get("description", "")))
         c.print(t)
         return 0
     rows = [{"name": n, "description": c.description, "teachable": c.teachable,
@@ -53,9 +57,9 @@ def run(args) -> int:
     c = Console()
     t = Table("skill", "teach", "needs", "description")
     for r in rows:
-        t.add_row(r["name"], "yes" if r["teachable"] else "-", ", ".join(r["needs"]) or "-",
-                  r["description"])
+        t.add_row(escape(r["name"]), "yes" if r["teachable"] else "-",
+                  ", ".join(r["needs"]) or "-", escape(r["description"]))
     c.print(t)
     for src, err in errors.items():
-        c.print(f"[red]not loaded[/red] {src}: {err}")
+        c.print(f"[red]not loaded[/red] {escape(f'{src}: {err}')}", soft_wrap=True)
     return 0

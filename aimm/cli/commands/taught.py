@@ -53,6 +53,7 @@ def register(sub) -> None:
 
 def do_list(args) -> int:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     store = _store(args)
@@ -63,14 +64,21 @@ def do_list(args) -> int:
     if not rows:
         print(f"no taught instances in {store.folder}")
         return 0
-    t = Table("name", "skill", "version", "taught_at", "who", "cell", "frame", title=str(store.folder))
+    t = Table("name", "skill", "version", "taught_at", "who", "cell", "frame",
+              title=escape(str(store.folder)))
+    broken = []
     for r in rows:
         if r["error"]:
-            t.add_row(r["name"], "[red]unreadable[/red]", "", r["error"][:60], "", "", "")
+            t.add_row(escape(r["name"]), "[red]unreadable[/red]", "", "", "", "", "")
+            broken.append(r["error"])
         else:
-            t.add_row(r["name"], r["skill"], str(r["version"]), r["taught_at"], r["who"] or "",
-                      r["cell"] or "", r["frame"])
-    Console().print(t)
+            t.add_row(*(escape(str(v)) for v in (r["name"], r["skill"], r["version"],
+                                                  r["taught_at"], r["who"] or "",
+                                                  r["cell"] or "", r["frame"])))
+    c = Console()
+    c.print(t)
+    for err in broken:  # in full, FILE:LINE:COL first, so editors and grep find it
+        c.print(escape(err), soft_wrap=True, style="red")
     return 0
 
 
