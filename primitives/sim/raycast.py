@@ -739,3 +739,431 @@ def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, pixel_angle: float
     points[hit] = origins + h.t[hit, None] * dirs[hit]
     return Hits(h.t, h.obj, np.ascontiguousarray(h.normal.T), np.ascontiguousarray(h.uv.T),
                 h.color, h.reflectivity, h.cos_incidence, points)
+
+
+# -------------------------------------------------------------------------- image-grid path
+# A camera's rays form an image. Each planar face (a plane, a box face) is intersected by one
+# OpenCV perspectiveTransform over only the pixel rectangle its corners project into: the face's
+# local coordinates (b, c) and t are all ratios of linear functions of the ray direction, so one C
+# pass gives them, and one inRange tests the face bounds. Curved surfaces (cylinder sides,
+# spheres) and disks use numpy on their rectangle. Nothing is gathered or scattered: every array
+# is a view of the image. Shading attributes of planar faces are per-face constants (one table
+# row per face, looked up by a per-pixel surface key); only curved or textured surfaces are shaded
+# per pixel, and only on the pixels they won.
+
+_ZNEAR = 1e-9  # m: faces are clipped to z >= this before projection (rays all have z > 0)
+
+
+@dataclass
+class RayGrid:
+    """Unit rays of an (H, W) image in the camera frame (z > 0), float32, and per-tile bounds of
+    their normalised coordinates (x/z, y/z) to find the pixel rectangle a 3D shape can cover."""
+
+    H: int
+    W: int
+    D: np.ndarray  # (H, W, 3) float32, contiguous (OpenCV input)
+    Dx: np.ndarray  # (H, W) float32 contiguous copies of the components (numpy shapes)
+    Dy: np.ndarray
+    Dz: np.ndarray
+    tile: int
+    txmin: np.ndarray  # (TH, TW) float64 bounds of x/z over each tile's pixels
+    txmax: np.ndarray
+    tymin: np.ndarray
+    tymax: np.ndarray
+
+    @classmethod
+    def from_rays(cls, rays: np.ndarray, H: int, W: int, tile: int = 16) -> "RayGrid":
+        r = np.asarray(rays, dtype=np.float64).reshape(H, W, 3)
+        if not np.all(r[..., 2] > 0):
+            raise ValueError("RayGrid needs every ray in front of the camera (z > 0)")
+        xn, yn = r[..., 0] / r[..., 2], r[..., 1] / r[..., 2]
+        th, tw = -(-H // tile), -(-W // tile)
+
+        def tiles(a: np.ndarray, red) -> np.ndarray:
+            p = np.pad(a, ((0, th * tile - H), (0, tw * tile - W)), mode="edge")
+            return red(p.reshape(th, tile, tw, tile), axis=(1, 3))
+
+        D = np.ascontiguousarray(r, dtype=np.float32)
+        return cls(H, W, D, np.ascontiguousarray(D[..., 0]), np.ascontiguousarray(D[..., 1]),
+                   np.ascontiguousarray(D[..., 2]), tile, tiles(xn, np.min), tiles(xn, np.max),
+                   tiles(yn, np.min), tiles(yn, np.max))
+
+    def rect(self, pts: np.ndarray) -> tuple[int, int, int, int] | None:
+        """Pixel rectangle (r0, r1, c0, c1) holding every ray that meets the convex hull of the
+        camera-frame points ``pts`` (n,3), or None when no ray can. Conservative: the hull is
+        clipped to z >= _ZNEAR, projected, and every tile whose ray bounds meet the projected
+        bounding box is kept."""
+        z = pts[:, 2]
+        front = z >= _ZNEAR
+        if not front.any():
+            return None
+        if not front.all():
+            i, j = np.nonzero(front[:, None] & ~front[None, :])
+            s = (_ZNEAR - z[i]) / (z[j] - z[i])
+            pts = np.concatenate([pts[front], pts[i] + s[:, None] * (pts[j] - pts[i])])
+        xn = pts[:, 0] / pts[:, 2]
+        yn = pts[:, 1] / pts[:, 2]
+        sel = ((self.txmax >= xn.min()) & (self.txmin <= xn.max())
+               & (self.tymax >= yn.min()) & (self.tymin <= yn.max()))
+        rows = np.flatnonzero(sel.any(axis=1))
+        if rows.size == 0:
+            return None
+        cols = np.flatnonzero(sel.any(axis=0))
+        k = self.tile
+        return (int(rows[0]) * k, min(self.H, (int(rows[-1]) + 1) * k),
+                int(cols[0]) * k, min(self.W, (int(cols[-1]) + 1) * k))
+
+
+@dataclass
+class _Patch:
+    """Per-pixel attributes of one surface on the pixels it won (flat indices ``idx``)."""
+
+    key: int
+    idx: np.ndarray
+    normal: np.ndarray | None = None  # (n,3) float32 facing the origin (curved surfaces)
+    color: np.ndarray | None = None  # (n,3) float32 BGR (textures)
+    reflectivity: np.ndarray | None = None  # (n,)
+    cos_incidence: np.ndarray | None = None  # (n,)
+    uv: np.ndarray | None = None  # (2,n) planes
+
+
+class GridHits:
+    """Result of ``trace_grid``: the nearest surface per pixel as a key into per-surface tables
+    plus per-pixel patches for curved / textured surfaces.
+
+    The SoA attributes of ``SoAHits`` (``t``, ``obj``, ``normal`` (3,N), ``cos_incidence``,
+    ``uv`` (2,N), ``color`` (N,3), ``reflectivity``) are available under the same names, computed
+    on first access, so callers of the old path keep working while the renderer reads only what
+    it needs (``t2``, ``key``, the tables and ``cos2``/``refl2``)."""
+
+    def __init__(self, grid: RayGrid, t2: np.ndarray, key: np.ndarray, surf_obj: np.ndarray,
+                 surf_normal: np.ndarray, surf_dist: np.ndarray, surf_color: np.ndarray,
+                 surf_refl: np.ndarray, surf_plane: list, patches: list[_Patch]) -> None:
+        self.grid = grid
+        self.t2 = t2  # (H,W) float32 distance along the ray, inf = miss
+        self.key = key  # (H,W) surface index, 0 = miss
+        self.surf_obj = surf_obj  # (K,) int32 scene object index, -1 for key 0
+        self.surf_normal = surf_normal  # (K,3) float32 facing the origin (planar faces)
+        self.surf_dist = surf_dist  # (K,) float32 distance origin -> face plane (planar), else 0
+        self.surf_color = surf_color  # (K,3) float32 BGR
+        self.surf_refl = surf_refl  # (K,) float32
+        self.surf_plane = surf_plane  # (K,) (R, o_l, size) for scene planes (uv), else None
+        self.patches = patches
+        self._cache: dict[str, np.ndarray] = {}
+
+    def _memo(self, name: str, fn) -> np.ndarray:
+        v = self._cache.get(name)
+        if v is None:
+            v = self._cache[name] = fn()
+        return v
+
+    def _fill(self, flat: np.ndarray, attr: str) -> np.ndarray:
+        for p in self.patches:
+            v = getattr(p, attr)
+            if v is not None:
+                flat[p.idx] = v
+        return flat
+
+    # ---- image-shaped (H,W) attributes the renderer uses
+    @property
+    def labels2(self) -> np.ndarray:
+        return self._memo("labels2", lambda: np.take(self.surf_obj, self.key))
+
+    @property
+    def cos2(self) -> np.ndarray:
+        """|cos| of the incidence angle (H,W) float32: distance-to-face-plane / t on planar faces."""
+        def f():
+            c = np.take(self.surf_dist, self.key) / self.t2  # misses: 0 / inf = 0
+            self._fill(c.reshape(-1), "cos_incidence")
+            return c
+        return self._memo("cos2", f)
+
+    @property
+    def refl2(self) -> np.ndarray:
+        return self._memo("refl2", lambda: self._fill(np.take(self.surf_refl, self.key).reshape(-1),
+                                                      "reflectivity").reshape(self.key.shape))
+
+    # ---- SoAHits-compatible flat attributes
+    @property
+    def t(self) -> np.ndarray:
+        return self.t2.reshape(-1)
+
+    @property
+    def obj(self) -> np.ndarray:
+        return self.labels2.reshape(-1)
+
+    @property
+    def cos_incidence(self) -> np.ndarray:
+        return self.cos2.reshape(-1)
+
+    @property
+    def reflectivity(self) -> np.ndarray:
+        return self.refl2.reshape(-1)
+
+    @property
+    def normal(self) -> np.ndarray:
+        def f():
+            n = np.take(self.surf_normal, self.key.reshape(-1), axis=0)
+            return np.ascontiguousarray(self._fill(n, "normal").T)
+        return self._memo("normal", f)
+
+    @property
+    def color(self) -> np.ndarray:
+        return self._memo("color", lambda: self._fill(
+            np.take(self.surf_color, self.key.reshape(-1), axis=0), "color"))
+
+    @property
+    def uv(self) -> np.ndarray:
+        def f():
+            g = self.grid
+            uv = np.full((2, g.H * g.W), np.nan, dtype=np.float32)
+            keyf = self.key.reshape(-1)
+            for k, pl in enumerate(self.surf_plane):
+                if pl is None:
+                    continue
+                w = np.flatnonzero(keyf == k)
+                R, o_l, size = pl
+                tw = self.t[w]
+                dx, dy, dz = g.Dx.reshape(-1)[w], g.Dy.reshape(-1)[w], g.Dz.reshape(-1)[w]
+                lx = R[0][0] * dx + R[1][0] * dy + R[2][0] * dz
+                ly = R[0][1] * dx + R[1][1] * dy + R[2][1] * dz
+                uv[0, w] = (o_l[0] + tw * lx) / size[0] + 0.5
+                uv[1, w] = 0.5 - (o_l[1] + tw * ly) / size[1]
+            return uv
+        return self._memo("uv", f)
+
+
+def _face_matrix(R: np.ndarray, o_l: np.ndarray, a: int, f: float) -> np.ndarray:
+    """4x4 for cv2.perspectiveTransform: ray direction D -> (coord_b, coord_c, t) of the hit on
+    the local face ``x_a = f`` of an object with rotation R (camera <- object) and local origin
+    o_l. With l = R^T D: t = (f - o_a)/l_a and coord_b = (o_b l_a + (f - o_a) l_b) / l_a."""
+    b, c = (a + 1) % 3, (a + 2) % 3
+    fa = f - o_l[a]
+    M = np.zeros((4, 4))
+    M[0, :3] = o_l[b] * R[:, a] + fa * R[:, b]
+    M[1, :3] = o_l[c] * R[:, a] + fa * R[:, c]
+    M[2, 3] = fa
+    M[3, :3] = R[:, a]
+    return M
+
+
+def _visible_spans(t2: np.ndarray, rect: tuple[int, int, int, int], lb: float,
+                   k: int) -> list[tuple[int, int, int, int]]:
+    """Sub-rectangles of ``rect`` whose tiles are not all nearer than ``lb`` already: a surface
+    that cannot come nearer than ``lb`` is only cast where some pixel still sees farther."""
+    r0, r1, c0, c1 = rect
+    nr, nc = (r1 - r0) // k, (c1 - c0) // k
+    if nr * nc < 8 or (r1 - r0) % k or (c1 - c0) % k:
+        return [rect]
+    need = t2[r0:r1, c0:c1].reshape(nr, k, nc, k).max(axis=(1, 3)) >= lb
+    rows = need.any(axis=1)
+    if not rows.any():
+        return []
+    first = need.argmax(axis=1)
+    last = nc - 1 - need[:, ::-1].argmax(axis=1)
+    spans: list[list[int]] = []  # [row_start, row_end, col_first, col_last] in tiles
+    for r in np.flatnonzero(rows).tolist():
+        a, b = int(first[r]), int(last[r])
+        if spans and spans[-1][1] == r and abs(spans[-1][2] - a) + abs(spans[-1][3] - b) <= 2:
+            sp = spans[-1]
+            sp[1], sp[2], sp[3] = r + 1, min(sp[2], a), max(sp[3], b)
+        else:
+            spans.append([r, r + 1, a, b])
+    return [(r0 + a * k, r0 + b * k, c0 + c * k, c0 + (d + 1) * k) for a, b, c, d in spans]
+
+
+def _curved_into(e: tuple, grid: RayGrid, t2: np.ndarray, key: np.ndarray,
+                 rect: tuple[int, int, int, int]) -> bool:
+    """Intersect a cylinder / sphere with the rays of ``rect``; update t2 / key. True if drawn."""
+    _, keys, shape, obj, R, o_l, c, _ = e
+    r0, r1, c0, c1 = rect
+    shp = (r1 - r0, c1 - c0)
+    Dr = np.stack([grid.Dx[r0:r1, c0:c1].ravel(), grid.Dy[r0:r1, c0:c1].ravel(),
+                   grid.Dz[r0:r1, c0:c1].ravel()])
+    if shape is Sphere:
+        t, part = _fast_sphere(obj, tuple(float(v) for v in c), Dr)
+    else:
+        lx, ly, lz = _soa_local(R.tolist(), tuple(o_l), Dr)
+        t, part = _fast_cylinder(obj, tuple(float(v) for v in o_l), lx, ly, lz)
+        part = part.reshape(shp)
+    t = t.reshape(shp)
+    btv = t2[r0:r1, c0:c1]
+    better = t < btv
+    if not better.any():
+        return False
+    np.copyto(btv, t, where=better)
+    kv = key[r0:r1, c0:c1]
+    if part is None:
+        np.copyto(kv, keys[0], where=better)
+    else:
+        np.copyto(kv, np.asarray(keys, dtype=key.dtype)[part], where=better)
+    return True
+
+
+def trace_grid(scene: Scene, T_ray_objs: list[np.ndarray], grid: RayGrid,
+               pixel_angle: float | None = None,
+               ignore: set[str] | frozenset[str] = frozenset()) -> GridHits:
+    """Nearest hit of every pixel ray of ``grid`` (rays from the origin of the ray frame, in
+    which the object poses are ``T_ray_objs``). Same geometry and shading attributes as
+    ``trace_shared`` / ``cast_naive`` (tested against them), organised by image rectangles."""
+    H, W = grid.H, grid.W
+    t2 = np.full((H, W), np.inf, dtype=np.float32)
+    objs = scene.objects
+    # surface table: key 0 = background
+    s_obj, s_n, s_dist, s_col, s_refl, s_plane = [-1], [(0.0, 0.0, 0.0)], [0.0], [(0.0, 0.0, 0.0)], [0.0], [None]
+    faces = []  # (lb, key, kind, data)
+    curved = []  # (key, kind, obj, R, o_l, oc, rect, part)
+    textured = []  # (key, obj, R, o_l, rect, dist)
+    for k, obj in enumerate(objs):
+        shape = _shape_of(obj)
+        if obj.name in ignore or shape is None:
+            continue
+        T = np.asarray(T_ray_objs[k], dtype=float)
+        R, c = T[:3, :3], T[:3, 3]
+        o_l = -(R.T @ c)
+        mat = obj.material
+        col32 = np.asarray(mat.color, dtype=np.float32)
+        col = tuple(float(v) for v in col32)
+        refl = mat.reflectivity * float(dark_factor(np.array([col32 @ _GREY_W]), mat.dark_threshold)[0])
+
+        def add_surface(normal, dist, plane=None) -> int:
+            s_obj.append(k)
+            s_n.append(tuple(float(v) for v in normal))
+            s_dist.append(float(dist))
+            s_col.append(col)
+            s_refl.append(refl)
+            s_plane.append(plane)
+            return len(s_obj) - 1
+
+        if shape is Plane or shape is Box:
+            if shape is Plane:
+                h = (obj.size[0] / 2.0, obj.size[1] / 2.0, 0.0)
+                axes = [(2, 0.0)] if o_l[2] != 0 else []
+            else:
+                h = tuple(obj.size[i] / 2.0 for i in range(3))
+                inside = all(abs(o_l[i]) <= h[i] for i in range(3))
+                axes = []
+                for a in range(3):
+                    if inside:
+                        axes += [(a, h[a]), (a, -h[a])]
+                    elif abs(o_l[a]) > h[a]:
+                        axes.append((a, h[a] if o_l[a] > 0 else -h[a]))
+            for a, f in axes:
+                b, cc = (a + 1) % 3, (a + 2) % 3
+                corners = np.zeros((4, 3))
+                corners[:, a] = f
+                corners[:, b] = [-h[b], h[b], h[b], -h[b]]
+                corners[:, cc] = [-h[cc], -h[cc], h[cc], h[cc]]
+                rect = grid.rect(corners @ R.T + c)
+                if rect is None:
+                    continue
+                side = 1.0 if o_l[a] > f else -1.0
+                dist = abs(o_l[a] - f)
+                key = add_surface(side * R[:, a], dist,
+                                  (R.tolist(), tuple(o_l), obj.size) if shape is Plane else None)
+                lo = (-h[b], -h[cc], EPS)
+                hi = (h[b], h[cc], np.inf)
+                qb, qc = max(abs(o_l[b]) - h[b], 0.0), max(abs(o_l[cc]) - h[cc], 0.0)
+                lb = float(np.sqrt(dist * dist + qb * qb + qc * qc))  # origin to the face
+                faces.append((lb, key, _face_matrix(R, o_l, a, f), lo, hi, rect))
+                if shape is Plane and mat.texture is not None:
+                    textured.append((key, obj, R, o_l, rect, dist))
+        else:
+            if shape is Sphere:
+                hb = (obj.radius,) * 3
+            else:
+                hb = (obj.radius, obj.radius, obj.height / 2.0)
+            box = np.array([[sx * hb[0], sy * hb[1], sz * hb[2]] for sx in (-1, 1) for sy in (-1, 1)
+                            for sz in (-1, 1)])
+            rect = grid.rect(box @ R.T + c)
+            if rect is None:
+                continue
+            keys = [add_surface((0, 0, 0), 0.0)]  # curved: per-pixel normal
+            if shape is Cylinder:
+                for zc in (obj.height / 2.0, -obj.height / 2.0):
+                    side = 1.0 if o_l[2] > zc else -1.0
+                    keys.append(add_surface(side * R[:, 2], abs(o_l[2] - zc)))
+            lb = max(float(np.linalg.norm(c)) - bounding_radius(obj), 0.0)
+            curved.append((lb, keys, shape, obj, R, o_l, c, rect))
+
+    nkeys = len(s_obj)
+    key = np.zeros((H, W), dtype=np.uint8 if nkeys <= 256 else np.int32)
+    Dg = grid.D
+    work = [(e[0], 0, i) for i, e in enumerate(faces)] + [(e[0], 1, i) for i, e in enumerate(curved)]
+    work.sort()  # near first: far surfaces then skip the tiles nearer ones already cover
+    drawn = False
+    for lb, kind, i in work:
+        e = faces[i] if kind == 0 else curved[i]
+        spans = _visible_spans(t2, e[-1], lb, grid.tile) if drawn else [e[-1]]
+        for r0, r1, c0, c1 in spans:
+            if kind == 0:
+                _, kk, M, lo, hi, _ = e
+                out = cv2.perspectiveTransform(Dg[r0:r1, c0:c1], M)
+                m = cv2.inRange(out, lo, hi)
+                tv = out[..., 2]
+                btv = t2[r0:r1, c0:c1]
+                better = tv < btv
+                better &= m.view(bool)
+                np.copyto(btv, tv, where=better)
+                np.copyto(key[r0:r1, c0:c1], kk, where=better)
+                drawn = True
+            else:
+                drawn |= _curved_into(e, grid, t2, key, (r0, r1, c0, c1))
+
+    s_normal = np.asarray(s_n, dtype=np.float32)
+    s_color = np.asarray(s_col, dtype=np.float32)
+    patches: list[_Patch] = []
+    keyf = key.reshape(-1)
+    tf = t2.reshape(-1)
+
+    def won(kk, rect):
+        r0, r1, c0, c1 = rect
+        rr, cc = np.nonzero(key[r0:r1, c0:c1] == kk)
+        return (rr + r0) * W + (cc + c0)
+
+    for lb, keys, shape, obj, R, o_l, c, rect in curved:
+        w = won(keys[0], rect)
+        if w.size == 0:
+            continue
+        d = [grid.Dx.reshape(-1)[w], grid.Dy.reshape(-1)[w], grid.Dz.reshape(-1)[w]]
+        tw = tf[w]
+        if shape is Sphere:
+            nw = [(-float(c[i]) + tw * d[i]) / obj.radius for i in range(3)]
+        else:
+            Rl = R.tolist()
+            lx, ly, _ = _soa_local(Rl, tuple(o_l), d)
+            px, py = o_l[0] + tw * lx, o_l[1] + tw * ly
+            r = np.hypot(px, py)
+            r = np.where(r > 0, r, 1.0)
+            nx, ny = px / r, py / r
+            nw = [Rl[i][0] * nx + Rl[i][1] * ny for i in range(3)]
+        cd = nw[0] * d[0] + nw[1] * d[1] + nw[2] * d[2]
+        flip = np.where(cd > 0, -1.0, 1.0).astype(np.float32)
+        n = np.stack([nw[i] * flip for i in range(3)], axis=1).astype(np.float32)
+        patches.append(_Patch(keys[0], w, normal=n, cos_incidence=np.abs(cd).astype(np.float32)))
+    for kk, obj, R, o_l, rect, dist in textured:
+        w = won(kk, rect)
+        if w.size == 0:
+            continue
+        mat = obj.material
+        tex = mat.texture
+        if tex.ndim == 2:
+            tex = np.repeat(tex[:, :, None], 3, axis=2)
+            mat.texture = tex
+        d = [grid.Dx.reshape(-1)[w], grid.Dy.reshape(-1)[w], grid.Dz.reshape(-1)[w]]
+        tw = tf[w]
+        lx, ly, _ = _soa_local(R.tolist(), tuple(o_l), d)
+        uu = (o_l[0] + tw * lx) / obj.size[0] + 0.5
+        vv = 0.5 - (o_l[1] + tw * ly) / obj.size[1]
+        fp = None
+        if pixel_angle is not None:
+            cw = np.float32(dist) / tw
+            texels_per_m = max(tex.shape[1] / obj.size[0], tex.shape[0] / obj.size[1])
+            fp = tw * (pixel_angle * texels_per_m) / np.maximum(cw, 0.05)
+        col = sample_texture(tex, uu, vv, fp)
+        patches.append(_Patch(kk, w, color=col,
+                              reflectivity=(mat.reflectivity * dark_factor(col @ _GREY_W, mat.dark_threshold)
+                                            ).astype(np.float32)))
+    return GridHits(grid, t2, key, np.asarray(s_obj, dtype=np.int32), s_normal,
+                    np.asarray(s_dist, dtype=np.float32), s_color, np.asarray(s_refl, dtype=np.float32),
+                    s_plane, patches)

@@ -12,6 +12,13 @@ Pipeline (all vectorised): one ray per colour pixel through the lens-distortion 
 image recovers the pinhole view exactly) -> ``raycast.cast`` -> Lambert shading + optics blur +
 gaussian noise for colour; for depth: true z -> holes -> projector shadow -> mixed pixels ->
 disparity noise + 1/8 px quantisation -> misregistration warp -> uint16 mm.
+
+Speed (benchmarks/bench_render.py, goal <= 50 ms for 640x480 RGB-D on 2 cores): the camera's
+rays are cast by ``raycast.trace_grid`` over per-face image rectangles, planar faces take their
+normal, colour, reflectivity and Lambert gain from per-face tables (curved and textured surfaces
+are shaded per pixel, on their pixels only), and the depth model uses OpenCV morphology for the
+edge (flying-pixel) test. The previous implementation is kept as ``render_reference`` for the
+side-by-side benchmark and the same-seed equivalence test.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ import numpy as np
 
 from aimm.geometry.camera import CameraIntrinsics
 from aimm.geometry.transforms import invert
-from primitives.sim.raycast import SoAHits, Tiles, make_tiles, trace_shared
+from primitives.sim.raycast import GridHits, RayGrid, SoAHits, trace_grid
 from primitives.sim.scene import Scene
 
 
@@ -67,7 +74,9 @@ class RenderResult:
     depth: np.ndarray | None  # (H,W) uint16 mm, 0 = no reading (None for colour-only renders)
     true_depth: np.ndarray  # (H,W) float m, z of the surface seen by each colour pixel (inf = none)
     labels: np.ndarray  # (H,W) int32 scene object index per colour pixel, -1 = background
-    hits: SoAHits = field(repr=False, default=None)  # in the camera optical frame, SoA
+    # in the camera optical frame; SoA attributes (t, obj, normal (3,N), cos_incidence, uv (2,N),
+    # color (N,3), reflectivity) as in SoAHits
+    hits: GridHits | SoAHits = field(repr=False, default=None)
 
 
 # ---------------------------------------------------------------------------- camera rays
@@ -75,12 +84,11 @@ class RenderResult:
 
 @dataclass
 class CameraRays:
-    """Per-pixel unit rays of one lens in the optical frame: (N,3) float64 (``rays``), the same
-    as SoA float32 (``D``) for the fast caster, and the tile cones used to cull objects."""
+    """Per-pixel unit rays of one lens in the optical frame: (N,3) float64 (``rays``) and the
+    float32 image grid the caster works on (``grid``)."""
 
     rays: np.ndarray
-    D: np.ndarray
-    tiles: Tiles
+    grid: RayGrid
 
 
 _RAYS: dict[tuple, CameraRays] = {}
@@ -103,8 +111,7 @@ def _camera_bundle(intr: CameraIntrinsics) -> CameraRays:
             xy = (px - [intr.cx, intr.cy]) / [intr.fx, intr.fy]
             r = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
             r /= np.linalg.norm(r, axis=1, keepdims=True)
-        D = np.ascontiguousarray(r.T, dtype=np.float32)
-        cr = CameraRays(r, D, make_tiles(D, (intr.height, intr.width), 16))
+        cr = CameraRays(r, RayGrid.from_rays(r, intr.height, intr.width))
         if len(_RAYS) > 16:
             _RAYS.clear()
         _RAYS[key] = cr
@@ -121,27 +128,48 @@ def gaussian_noise(rng: np.random.Generator, shape: tuple[int, ...], sigma: floa
 
 
 def _cast_camera(scene: Scene, T_world_cam: np.ndarray, intr: CameraIntrinsics,
-                 ignore: frozenset[str] = frozenset()) -> tuple[SoAHits, CameraRays]:
+                 ignore: frozenset[str] = frozenset()) -> tuple[GridHits, CameraRays]:
     """Cast every pixel's ray; results in the camera optical frame (objects are moved into the
     camera frame instead of rotating 300k+ rays into the world)."""
     cr = _camera_bundle(intr)
     T_cam_world = invert(np.asarray(T_world_cam, dtype=float))
     Ts = [T_cam_world @ np.asarray(o.T_world_obj, dtype=float) for o in scene.objects]
-    hits = trace_shared(scene, Ts, np.zeros(3), cr.D, cr.tiles, 1.0 / intr.fx, ignore)
-    return hits, cr
+    return trace_grid(scene, Ts, cr.grid, 1.0 / intr.fx, ignore), cr
 
 
-def _shade(hits: SoAHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: ColorModel,
+def _lookup_rows(table_u8: np.ndarray, key: np.ndarray) -> np.ndarray:
+    """(H,W,3) uint8 image of rows ``table_u8[key]`` (one 32-bit gather per pixel)."""
+    packed = np.zeros((len(table_u8), 4), np.uint8)
+    packed[:, :3] = table_u8
+    img = np.take(packed.view(np.uint32).reshape(-1), key)
+    return cv2.cvtColor(img.view(np.uint8).reshape(key.shape + (4,)), cv2.COLOR_BGRA2BGR)
+
+
+def _shade(hits: GridHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: ColorModel,
            rng: np.random.Generator) -> np.ndarray:
     l = np.asarray(cm.light_dir_world, dtype=float)
     l = T_world_cam[:3, :3].T @ (l / np.linalg.norm(l))  # light direction in the camera frame
-    lam = l[0] * hits.normal[0] + l[1] * hits.normal[1] + l[2] * hits.normal[2]
-    gain = (cm.ambient + cm.diffuse * np.clip(lam, 0.0, 1.0)).astype(np.float32)
-    img = hits.color * gain[:, None]
-    img[hits.obj < 0] = np.asarray(cm.background, dtype=np.float32)
-    # 8-bit from here on, as the sensor's ADC output: saturating round (values are >= 0), optics
-    # blur, then integer-rounded gaussian noise added with saturation
-    u8 = cv2.convertScaleAbs(img.reshape(intr.height, intr.width, 3))
+
+    def gain(n: np.ndarray) -> np.ndarray:  # (n,3) float32 normals -> float32 Lambert gain
+        lam = l[0] * n[:, 0] + l[1] * n[:, 1] + l[2] * n[:, 2]
+        return (cm.ambient + cm.diffuse * np.clip(lam, 0.0, 1.0)).astype(np.float32)
+
+    # flat untextured faces: one shaded 8-bit colour per face, rounded as the ADC output would be
+    g_tab = gain(hits.surf_normal)
+    tab = np.clip(np.rint(hits.surf_color * g_tab[:, None]), 0, 255).astype(np.uint8)
+    tab[0] = np.clip(np.rint(np.asarray(cm.background, dtype=np.float32)), 0, 255).astype(np.uint8)
+    u8 = _lookup_rows(tab, hits.key)
+    flat = u8.reshape(-1, 3)
+    for p in hits.patches:  # curved (per-pixel normal) and textured (per-pixel colour) surfaces
+        if p.normal is not None:
+            col = hits.surf_color[p.key] * gain(p.normal)[:, None]
+        elif p.color is not None:
+            col = p.color * g_tab[p.key]
+        else:
+            continue
+        flat[p.idx] = np.clip(np.rint(col), 0, 255).astype(np.uint8)
+    # 8-bit from here on, as the sensor's ADC output: optics blur, then integer-rounded gaussian
+    # noise added with saturation
     if cm.blur_sigma > 0:
         u8 = cv2.GaussianBlur(u8, (0, 0), cm.blur_sigma)
     if cm.noise_sigma > 0:
@@ -169,6 +197,9 @@ def _native_grid(intr: CameraIntrinsics, m: StructuredLightModel) -> int:
     return max(1, int(round(intr.width / m.native_width)))
 
 
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
 def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx: float,
                            m: StructuredLightModel, rng: np.random.Generator) -> np.ndarray:
     """Apply the structured-light error model to a true depth grid (H,W) in m (inf = no surface).
@@ -176,64 +207,67 @@ def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx
     ``fx`` is the focal length of this grid in px. Returns measured z in m (0 = no reading),
     before misregistration. float32 throughout: depth is reported in whole millimetres anyway.
     """
-    z = np.asarray(z, dtype=np.float32)
+    z = np.ascontiguousarray(z, dtype=np.float32)
     h, w = z.shape
-    surf = np.isfinite(z)
-    valid = surf & (z >= m.z_min) & (z <= m.z_max) & (refl >= m.min_reflectivity)
+    cosi = np.asarray(cosi)
+    with np.errstate(invalid="ignore"):
+        valid = (z >= m.z_min) & (z <= m.z_max) & (np.asarray(refl) >= m.min_reflectivity)
     # grazing incidence: the projected dots smear and the correlation fails; 50 % at grazing_deg,
     # ramping over +-5 deg (random draws only where the ramp applies)
-    steep = valid & (cosi < np.cos(np.radians(m.grazing_deg - 5.0)))
-    if steep.any():
-        ang = np.degrees(np.arccos(np.clip(cosi[steep], 0.0, 1.0)))
+    steep = np.flatnonzero(valid & (cosi < np.cos(np.radians(m.grazing_deg - 5.0))))
+    if steep.size:
+        ang = np.degrees(np.arccos(np.clip(cosi.reshape(-1)[steep], 0.0, 1.0)))
         p_hole = np.clip((ang - (m.grazing_deg - 5.0)) / 10.0, 0.0, 1.0)
         holes = rng.random(p_hole.shape) < p_hole
-        ys, xs = np.nonzero(steep)
-        valid[ys[holes], xs[holes]] = False
+        valid.reshape(-1)[steep[holes]] = False
     if m.projector_shadow:
         # projector at +x of the camera: projector column u_p = u - fx b / z. A pixel is shadowed
         # when some pixel to its right (a nearer surface) lands at or left of it in the projector.
-        u = np.arange(w, dtype=np.float32)[None, :]
         with np.errstate(divide="ignore"):
-            up = u - np.float32(fx * m.baseline) / z  # z = inf -> u (never shadows anything)
-        rmin = np.minimum.accumulate(up[:, ::-1], axis=1)[:, ::-1]
-        shadow = np.zeros_like(valid)
-        shadow[:, :-1] = up[:, :-1] > rmin[:, 1:]
-        valid &= ~shadow
-    zz = np.where(valid, z, np.float32(np.nan))
-    # mixed (flying) pixels: the correlation window straddles an edge and returns a depth between
+            up = np.float32(-fx * m.baseline) / z  # z = inf -> u (never shadows anything)
+        up += np.arange(w, dtype=np.float32)[None, :]
+        rmin = np.minimum.accumulate(up[:, :0:-1], axis=1)[:, ::-1]  # min over columns > u
+        valid[:, :-1] &= up[:, :-1] <= rmin
+    # mixed (flying) pixels: the correlation window straddles an edge and returns a depth between.
+    # The largest jump to a valid 4-neighbour is max(dilate - z, z - erode) over the valid depths.
+    zz = z.copy()
     if m.mixed_fraction > 0:
-        best_a = np.zeros_like(zz)
-        best_d = np.zeros_like(zz)
-        with np.errstate(invalid="ignore"):
-            for sl_dst, sl_src in (((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-                                   ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
-                                   ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-                                   ((slice(None), slice(None, -1)), (slice(None), slice(1, None)))):
-                dn = zz[sl_src] - zz[sl_dst]
-                an = np.abs(dn)
-                better = an > best_a[sl_dst]  # nan (invalid neighbour) never wins
-                best_a[sl_dst] = np.where(better, an, best_a[sl_dst])
-                best_d[sl_dst] = np.where(better, dn, best_d[sl_dst])
-            edge = best_a > (np.float32(m.edge_jump) + np.float32(0.02) * zz)
-        ys, xs = np.nonzero(edge)
-        if ys.size:
-            pick = rng.random(ys.size) < m.mixed_fraction
-            ys, xs = ys[pick], xs[pick]
-            alpha = rng.random(ys.size).astype(np.float32)
-            zz[ys, xs] += alpha * best_d[ys, xs]
+        inval = ~valid
+        zhi = z.copy()
+        zhi[inval] = -np.inf
+        zlo = z.copy()
+        zlo[inval] = np.inf
+        with np.errstate(invalid="ignore"):  # inf - inf on misses: nan, never an edge
+            up_j = cv2.dilate(zhi, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+            up_j -= z
+            dn_j = cv2.erode(zlo, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            np.subtract(z, dn_j, out=dn_j)
+            best_a = np.maximum(up_j, dn_j)
+            thr = zz * np.float32(0.02)
+            thr += np.float32(m.edge_jump)
+            edge = best_a > thr
+        edge &= valid
+        e = np.flatnonzero(edge)
+        if e.size:
+            pick = rng.random(e.size) < m.mixed_fraction
+            e = e[pick]
+            alpha = rng.random(e.size).astype(np.float32)
+            a_up, a_dn = up_j.reshape(-1)[e], dn_j.reshape(-1)[e]
+            best_d = np.where(a_up >= a_dn, a_up, -a_dn)
+            zz.reshape(-1)[e] += alpha * best_d
     # disparity noise and quantisation, in the IR camera's native pixels
     fb = np.float32(m.focal * m.baseline)
+    q = np.float32(1.0 / m.subpixel)
     with np.errstate(divide="ignore", invalid="ignore"):
-        d = fb / zz
+        d = np.divide(fb, zz)
         if m.k_sigma > 0:
             d += gaussian_noise(rng, z.shape, m.k_sigma * fb)
-        q = np.float32(1.0 / m.subpixel)
-        dq = np.round(d * q) / q
-        zq = fb / dq
-        ok = (dq > 0) & (zq >= m.z_min) & (zq <= m.z_max)
-    return np.where(ok, zq, np.float32(0.0))
-
-
+        d *= q
+        np.rint(d, out=d)
+        zq = np.divide(fb * q, d, out=d)  # negative / zero disparity -> out of range below
+    ok = cv2.inRange(zq, m.z_min, m.z_max)
+    ok &= valid.view(np.uint8) * np.uint8(255)
+    return cv2.copyTo(zq, ok)
 def misregistration_homography(K: np.ndarray, m: StructuredLightModel, scale: float) -> np.ndarray:
     """Pixel map of the fixed depth-to-colour registration error: a small rotation of the IR
     camera that shifts the image by ``misregistration_px`` native pixels (a fixed extrinsic
@@ -251,17 +285,17 @@ def render(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
     hits, cr = _cast_camera(scene, T_world_cam, intrinsics, ignore)
     color = _shade(hits, np.asarray(T_world_cam, float), intrinsics, color_model or ColorModel(), rng)
     H, W = intrinsics.height, intrinsics.width
-    true_z = (hits.t * cr.D[2]).reshape(H, W)
-    labels = hits.obj.reshape(H, W)
+    true_z = hits.t2 * cr.grid.Dz
+    labels = hits.labels2
     depth = None
     if model is not None:
         s = _native_grid(intrinsics, model)
         o = s // 2
         zg = true_z[o::s, o::s]
-        rg = hits.reflectivity.reshape(H, W)[o::s, o::s]
-        cg = hits.cos_incidence.reshape(H, W)[o::s, o::s]
+        rg = hits.refl2[o::s, o::s]
+        cg = hits.cos2[o::s, o::s]
         zm = structured_light_depth(zg, rg, cg, intrinsics.fx / s, model, rng)
-        mm = np.clip(np.round(zm / model.depth_scale), 0, 65535).astype(np.uint16)
+        mm = cv2.multiply(zm, 1.0 / model.depth_scale, dtype=cv2.CV_16U)  # rounds, saturates
         Hm = misregistration_homography(intrinsics.K, model, 1.0)
         mm = cv2.warpAffine(mm, Hm[:2], (mm.shape[1], mm.shape[0]), flags=cv2.INTER_NEAREST,
                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
