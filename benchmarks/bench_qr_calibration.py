@@ -120,12 +120,12 @@ def main() -> int:
                      "ratio_min": 5.0, "compute_ms": 100.0}}
     r = out["robust"]
     if r.get("n_ok"):
-        out["goals_met"] = {"origin": r["origin_mm_max"] <= 1.0, "rot": r["rot_deg_max"] <= 0.15,
-                            "p05": r["p05_mm_max"] <= 1.5, "ratio": bool(ratio and ratio >= 5.0),
+        out["goals_met"] = {"origin": bool(r["origin_mm_max"] <= 1.0), "rot": bool(r["rot_deg_max"] <= 0.15),
+                            "p05": bool(r["p05_mm_max"] <= 1.5), "ratio": bool(ratio and ratio >= 5.0),
                             # the 2 cores are shared with other jobs: CPU time is the fair figure,
                             # wall time is reported next to it
-                            "compute_cpu": r["cpu_ms_median"] <= 100.0,
-                            "compute_wall": r["compute_ms_median"] <= 100.0}
+                            "compute_cpu": bool(r["cpu_ms_median"] <= 100.0),
+                            "compute_wall": bool(r["compute_ms_median"] <= 100.0)}
     out["load_average_1min"] = os.getloadavg()[0]  # other processes share the 2 cores
     print(json.dumps(out, indent=2, default=float))
     return 0

@@ -66,6 +66,8 @@ class RobustParams:
     corner_sigma_px: float = 0.1  # corner noise assumed with a single frame
     corner_sigma_floor_px: float = 0.05  # never trust corners more than this (blur, print)
     depth_bias_per_m: float = 1.0e-3  # systematic depth offset allowance, per metre of range
+    fuse_image_normal: bool = True  # fuse the IPPE normal with the depth normal by covariance
+    depth_normal_floor_deg: float = 0.02  # systematic floor of the depth normal's uncertainty
     seed: int = 0
 
 
@@ -337,6 +339,17 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     if min(quad) < max(10, 0.03 * inl.sum()):
         raise QRCalibrationError("qr.fit_rejected", "depth covers only part of the QR code")
 
+    # Normal: the depth plane's, fused with the image's own (IPPE) by their covariances. The
+    # image normal is excellent on strongly tilted codes and poor on frontal ones; the depth
+    # normal the other way round, so neither alone is best everywhere.
+    n_depth = n.copy()
+    if prm.fuse_image_normal:
+        n, info = _fuse_normals(K, corners, code_size, n, zs, xy, np.flatnonzero(has)[inl],
+                                max(prm.corner_sigma_floor_px, _corner_sigma(allc, keep, prm)),
+                                prm)
+        dist = float(n @ P[inl].mean(axis=0))
+        resid.update(info)
+    resid["normal_fusion_shift_deg"] = float(np.degrees(np.arccos(np.clip(n @ n_depth, -1.0, 1.0))))
     # corners and centre on the plane
     rays = np.c_[_normalised(K, corners[:, 0], corners[:, 1]), np.ones(4)]
     Pc = rays * (dist / (rays @ n))[:, None]
@@ -354,11 +367,7 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     # depth misregistration on a tilted surface: ~1 mm at 1.5 m) while the image scale of a code
     # of known size is good to (corner noise / side). Fuse the two by their variances.
     side_px = float(np.mean([np.linalg.norm(corners[i] - corners[(i + 1) % 4]) for i in range(4)]))
-    if n_color > 1:
-        c_sig = float(np.sqrt(np.mean(np.var(allc[keep], axis=0, ddof=1))) / np.sqrt(n_color))
-    else:
-        c_sig = prm.corner_sigma_px
-    c_sig = max(c_sig, prm.corner_sigma_floor_px)
+    c_sig = max(_corner_sigma(allc, keep, prm), prm.corner_sigma_floor_px)
     # scale from the finder-pattern corners only (TL-TR, TL-BL, TR-BL): BR is extrapolated
     fin = np.array([np.linalg.norm(Pc[0] - Pc[1]), np.linalg.norm(Pc[0] - Pc[3]),
                     np.linalg.norm(Pc[1] - Pc[3]) / np.sqrt(2.0)])
@@ -394,7 +403,7 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
         raise QRCalibrationError("qr.fit_rejected",
                                  f"corners do not fit a square of the given size (RMS {corner_rms * 1000:.1f} mm)")
     # IPPE: two image-only poses; depth says which one is real
-    ang, reproj = _ippe_check(K, corners, code_size, n)
+    ang, reproj = _ippe_check(K, corners, code_size, n_depth)
     resid["ippe_normal_angle_deg"] = ang
     resid["reprojection_rms_px"] = _reprojection_rms(K, T, corners, code_size)
     if ang is not None and ang > prm.max_ippe_angle_deg:
@@ -403,6 +412,78 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     resid["frames_color"] = n_color
     return QRFrameResult(T, det.text, "robust", max(n_color, len(depths)), corners, code_size, resid,
                          warnings)
+
+
+def _corner_sigma(allc: np.ndarray, keep: np.ndarray, prm: RobustParams) -> float:
+    """Noise of the frame-averaged corners (px) from their spread over the frames."""
+    n = int(keep.sum())
+    if n > 1:
+        return float(np.sqrt(np.mean(np.var(allc[keep], axis=0, ddof=1))) / np.sqrt(n))
+    return prm.corner_sigma_px
+
+
+def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def _ippe_normals(K: CameraIntrinsics, corners: np.ndarray, code_size: float) -> list[np.ndarray]:
+    try:
+        _, rvecs, _, _ = cv2.solvePnPGeneric(
+            model_corners(code_size).astype(np.float64), corners.reshape(-1, 1, 2).astype(np.float64),
+            K.K, K.D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    except cv2.error:
+        return []
+    return [cv2.Rodrigues(rv)[0][:, 2] for rv in rvecs]
+
+
+def _fuse_normals(K: CameraIntrinsics, corners: np.ndarray, code_size: float, n_d: np.ndarray,
+                  zs: np.ndarray, xy: np.ndarray, inl_idx: np.ndarray, c_sig: float,
+                  prm: RobustParams) -> tuple[np.ndarray, dict]:
+    e1, e2 = _tangent_basis(n_d)
+    B = np.stack([e1, e2])
+    # depth normal covariance: spread of the per-frame plane normals (handles correlated pixels)
+    nf = []
+    for f in range(zs.shape[0]):
+        m = zs[f, inl_idx] > 0
+        if m.sum() < 50:
+            continue
+        idx = inl_idx[m]
+        zf = zs[f, idx]
+        Pf = np.c_[xy[idx] * zf[:, None], zf]
+        Q = Pf - Pf.mean(axis=0)
+        nn = np.linalg.eigh(Q.T @ Q)[1][:, 0]
+        nf.append(B @ (nn if nn @ n_d > 0 else -nn))
+    floor = np.radians(prm.depth_normal_floor_deg) ** 2
+    if len(nf) >= 3:
+        C_d = np.cov(np.array(nf).T) / len(nf) + floor * np.eye(2)
+    else:
+        C_d = np.eye(2) * (np.radians(0.1) ** 2 + floor)  # single frame: a conservative guess
+    # image normal and its covariance (numerical Jacobian w.r.t. the corners)
+    cands = _ippe_normals(K, corners, code_size)
+    if not cands:
+        return n_d, {"normal_weight_image": 0.0}
+    n_i = max(cands, key=lambda v: float(v @ n_d))
+    v_i = B @ n_i
+    h = 0.05
+    J = np.zeros((2, 8))
+    flat = corners.reshape(-1).astype(float)
+    for k in range(8):
+        c2 = flat.copy()
+        c2[k] += h
+        cs = _ippe_normals(K, c2.reshape(4, 2), code_size)
+        if not cs:
+            return n_d, {"normal_weight_image": 0.0}
+        J[:, k] = (B @ max(cs, key=lambda v: float(v @ n_i)) - v_i) / h
+    C_i = (c_sig ** 2) * (J @ J.T) + 1e-12 * np.eye(2)
+    W = C_d @ np.linalg.inv(C_d + C_i)
+    v = W @ v_i
+    n = n_d + v[0] * e1 + v[1] * e2
+    n /= np.linalg.norm(n)
+    return n, {"normal_sigma_depth_deg": float(np.degrees(np.sqrt(np.trace(C_d) / 2))),
+               "normal_sigma_image_deg": float(np.degrees(np.sqrt(np.trace(C_i) / 2))),
+               "normal_weight_image": float(np.trace(W) / 2)}
 
 
 def _diag_intersection(c: np.ndarray) -> np.ndarray:
