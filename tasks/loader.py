@@ -101,7 +101,8 @@ class _Checker:
             self.add(container, None, f"missing '{key}' (a list of steps)")
             return []
         if not isinstance(items, list) or not items:
-            self.add(container, key, f"'{key}' must be a non-empty list of steps")
+            self.add(container, key, f"'{key}' must be a non-empty list of steps, got "
+                                     f"{items!r}", value=True)
             return []
         out: list[Step | Block] = []
         for i, item in enumerate(items):
@@ -255,7 +256,8 @@ class _Checker:
             rec = self.store.load(use)
         except InputFileError as e:
             self.problems.extend(e.problems)  # the taught file's own FILE:LINE
-            self.add(item, "use", f"taught instance '{use}' is unreadable (see above)", value=True)
+            self.add(item, "use", f"taught instance '{use}' is unreadable: "
+                                  f"{e.problems[0] if e.problems else e}", value=True)
             self._records[use] = self.problems[-1]
             return None
         except AimmError as e:
@@ -356,6 +358,8 @@ def load_task(path: str | Path, *, taught_dir: str | Path | None = None, registr
             chk.add(container, key, f"no step with id '{ref}' (ids: {', '.join(chk.ids)})",
                     value=True)
     if chk.problems:
+        # a bad taught file used by several steps is one problem in that file
+        chk.problems = list(dict.fromkeys(chk.problems))
         chk.problems.sort(key=lambda p: (p.file != str(path), p.file, p.line or 0, p.col or 0))
         raise InputFileError(chk.problems)
     name = data.get("task") if isinstance(data.get("task"), str) else path.stem

@@ -128,3 +128,30 @@ def test_json_schema_accepts_examples_and_rejects_bad() -> None:
     assert list(v.iter_errors(bad))
     assert list(v.iter_errors({"steps": [{"skill": "nope"}]}))
     assert not list(v.iter_errors({"steps": [{"skill": "wait", "with": {"seconds": 1}}]}))
+
+
+def test_bad_taught_file_used_twice_is_reported_once_and_at_each_use(folder: Path) -> None:
+    (folder / "taught" / "broken.yaml").write_text("skill: pick\nparams: [1, 2\n")
+    p = folder / "twice.yaml"
+    p.write_text("taught: taught\nsteps:\n  - {skill: pick, use: badpick}\n"
+                 "  - {skill: pick, use: broken}\n  - {skill: pick, use: badpick}\n"
+                 "  - {skill: pick, use: broken}\n")
+    with pytest.raises(InputFileError) as e:
+        load_task(p)
+    got = [str(q) for q in e.value.problems]
+    assert len(got) == len(set(got))
+    bad = [g for g in got if g.startswith(str(folder / "taught" / "badpick.yaml"))]
+    assert len(bad) == 2  # 'pose' and 'approach', once each although used by two steps
+    uses = [g for g in got if g.startswith(f"{p}:")]
+    assert [g.split(":")[1] for g in uses] == ["4", "6"]
+    # the task line says why, with the taught file's own location
+    assert all(f"broken.yaml:3:" in g and "YAML syntax" in g for g in uses)
+
+
+def test_steps_not_a_list_points_at_the_value(tmp_path: Path) -> None:
+    p = tmp_path / "t.yaml"
+    p.write_text("steps: 5\n")
+    with pytest.raises(InputFileError) as e:
+        load_task(p)
+    (q,) = e.value.problems
+    assert (q.line, q.col) == (1, 8) and "got 5" in q.message
