@@ -68,6 +68,21 @@ def test_atomic_write_leaves_old_file_when_write_fails(tmp_path, monkeypatch) ->
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # no temp debris
 
 
+def test_written_files_are_readable_by_the_team_like_any_file(tmp_path) -> None:
+    """Atomic writes must not leave mkstemp's 0600: other operators read the taught data."""
+    old = os.umask(0o022)
+    try:
+        store = TaughtStore(tmp_path)
+        store.save("home", rec(0.3))
+        assert (tmp_path / "home.yaml").stat().st_mode & 0o777 == 0o644
+        os.chmod(tmp_path / "home.yaml", 0o660)  # a mode chosen by the site is kept
+        info = store.save("home", rec(0.2), overwrite=True)
+        assert (tmp_path / "home.yaml").stat().st_mode & 0o777 == 0o660
+        assert info["previous"].stat().st_mode & 0o777 == 0o644
+    finally:
+        os.umask(old)
+
+
 def test_corrupt_and_mismatched_files_name_file_and_line(tmp_path) -> None:
     (tmp_path / "broken.yaml").write_text("skill: move_to\nparams: [1, 2\n")
     store = TaughtStore(tmp_path)
