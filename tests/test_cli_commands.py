@@ -132,3 +132,28 @@ def test_unreachable_taught_pose_fails_before_the_arm_moves(tmp_path: Path) -> N
              str(tmp_path / "runs"))
     assert r.returncode == 1 and "arm.unreachable" in r.stdout
     assert r.stderr.strip().endswith("dry run found 1 problem(s)")
+
+
+def test_resume_hint_repeats_the_run_options_and_works(tmp_path: Path, capsys) -> None:
+    """The printed resume command must find the same logs, cell and taught folder."""
+    import shlex
+
+    store = TaughtStore(tmp_path / "lib")
+    store.save("ok", TaughtRecord("move_to", 1, {"pose": [0.3, -0.1, 0.3, *DOWN]}))
+    store.save("far", TaughtRecord("move_to", 1, {"pose": [1.4, 0.2, 0.3, *DOWN]}))
+    task = tmp_path / "t.yaml"
+    task.write_text("steps:\n  - {skill: move_to, use: ok}\n  - {skill: move_to, use: far}\n")
+    cell = mini_cell(tmp_path)
+    logs = tmp_path / "my logs"
+    rc = main(["run", str(task), "--cell", str(cell), "--taught", str(tmp_path / "lib"),
+               "--log-dir", str(logs), "--quiet", "--json"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert rc == 3 and "resume with: " in err
+    argv = shlex.split(err.split("resume with: ", 1)[1])
+    assert argv[:2] == ["aimm", "run"] and "--resume" in argv
+    store.save("far", TaughtRecord("move_to", 1, {"pose": [0.3, 0.1, 0.3, *DOWN]}),
+               overwrite=True)  # the operator re-taught the bad pose
+    assert main(argv[1:]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["status"] == "completed"
+    assert [(s["id"], s["runs"]) for s in d["steps"]] == [("ok", 0), ("far", 1)]

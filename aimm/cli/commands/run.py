@@ -120,9 +120,26 @@ def run_task(task_path: str | Path, args) -> int:
         if summary.failure and summary.status != "stopped":
             msg += f": [{summary.failure['code']}] {summary.failure['message']}"
         if summary.status in ("stopped", "safety_stop", "aborted"):
-            msg += f"; resume with: aimm run {task_path} --resume"
+            msg += f"; resume with: {resume_command(task_path, args)}"
         print(f"aimm: error: {msg}", file=sys.stderr)
     return code
+
+
+def resume_command(task_path: str | Path, args) -> str:
+    """The command line that resumes this run: same cell, taught folder, logs and operator."""
+    import shlex
+
+    parts = ["aimm", "run", str(task_path), "--resume"]
+    for opt, attr in (("--cell", "cell"), ("--taught", "taught"), ("--log-dir", "log_dir"),
+                      ("--seed", "seed"), ("--operator-script", "operator_script")):
+        v = getattr(args, attr, None)
+        if v is not None:
+            parts += [opt, str(v)]
+    for flag, attr in (("--tool-button", "tool_button"), ("--quiet", "quiet"),
+                       ("--json", "json")):
+        if getattr(args, attr, False):
+            parts.append(flag)
+    return " ".join(shlex.quote(x) for x in parts)
 
 
 def run(args) -> int:
