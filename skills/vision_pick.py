@@ -421,9 +421,16 @@ def start_reference_server(job_file: str, port: int, timeout: float) -> tuple[ob
     import tempfile
 
     log = tempfile.NamedTemporaryFile("w+", prefix="aimm-vision-server-", suffix=".log", delete=False)
+    import os
+
+    import aimm
+
+    # run from the directory that holds the aimm package: a folder named "aimm" in the caller's
+    # working directory must not shadow it
+    root = os.path.dirname(os.path.dirname(os.path.abspath(aimm.__file__)))
     proc = subprocess.Popen([sys.executable, "-u", "-m", "aimm", "vision-server", "--config",
-                             job_file, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, text=True)
+                             os.path.abspath(job_file), "--port", str(port)], stdout=log,
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, cwd=root)
     if not _STARTED:
         atexit.register(_stop_started)
     _STARTED.append(proc)
