@@ -194,3 +194,32 @@ def test_fake_arm_refuses_far_pose() -> None:
     T[:3, 3] = [2, 0, 0]
     assert not arm.can_reach(T)
 
+
+
+def test_a_third_party_package_adds_a_skill_through_the_entry_point_group(tmp_path,
+                                                                          monkeypatch) -> None:
+    """An installed distribution (outside skills/) declaring ``aimm.skills`` is found."""
+    import sys
+
+    (tmp_path / "acme_skills.py").write_text(
+        "from skills.base import Skill, SkillResult\n"
+        "class Deburr(Skill):\n    name = 'acme_deburr'\n    description = 'third party'\n"
+        "    def execute(self, ctx, p):\n        return SkillResult()\n")
+    dist = tmp_path / "acme_skills-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: acme-skills\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(
+        "[aimm.skills]\nacme_deburr = acme_skills:Deburr\nacme_broken = acme_missing:Nope\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    registry.load(force=True)
+    try:
+        cls = registry.get("acme_deburr")
+        assert cls.__module__ == "acme_skills" and cls.description == "third party"
+        errs = registry.errors()
+        assert any("acme_broken" in k and "acme_missing" in v for k, v in errs.items())
+        assert {"move_to", "pick"} <= set(registry.names())  # the built-ins are still there
+    finally:
+        monkeypatch.undo()
+        sys.modules.pop("acme_skills", None)
+        registry.load(force=True)
+    assert "acme_deburr" not in registry.names()
