@@ -336,6 +336,14 @@ def load_task(path: str | Path, *, taught_dir: str | Path | None = None, registr
     data = load_yaml(path)
     if not isinstance(data, dict):
         raise InputFileError.at(path, "a task file must be a mapping with 'steps:'", 1, 1)
+    foreign = [k for k in data if k not in TASK_KEYS]
+    if ("steps" not in data and len(foreign) * 2 >= len(data)
+            and not difflib.get_close_matches("steps", [str(k) for k in foreign], n=1)):
+        # a taught record, cell or vision job file given by mistake: one clear line, not ten
+        kind = ("a taught record" if {"skill", "params"} <= set(data) else
+                "a cell file" if "devices" in data else "some other file")
+        raise InputFileError.at(path, f"{kind}, not a task file: no 'steps:' (its keys: "
+                                      f"{', '.join(map(str, list(data)[:6]))})", 1, 1)
     store = TaughtStore(resolve_taught_dir(path, data, taught_dir))
     chk = _Checker(path, store, registry, check_params)
     for k in data:

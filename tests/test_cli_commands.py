@@ -157,3 +157,15 @@ def test_resume_hint_repeats_the_run_options_and_works(tmp_path: Path, capsys) -
     d = json.loads(capsys.readouterr().out)
     assert d["status"] == "completed"
     assert [(s["id"], s["runs"]) for s in d["steps"]] == [("ok", 0), ("far", 1)]
+
+
+def test_resume_with_nothing_to_resume_fails_before_building_the_cell(tmp_path: Path,
+                                                                      capsys) -> None:
+    task = tmp_path / "t.yaml"
+    task.write_text("steps:\n  - {skill: wait, with: {seconds: 0.1}}\n")
+    rc = main(["run", str(task), "--resume", "--log-dir", str(tmp_path / "none"),
+               "--cell", str(tmp_path / "no_such_cell.yaml")])
+    cap = capsys.readouterr()
+    assert rc == 1 and cap.out == ""  # not 'running ...', and the (missing) cell never read
+    assert cap.err.strip() == (f"aimm: error: no previous run of 't' in {tmp_path / 'none'} "
+                               "to resume")

@@ -155,3 +155,17 @@ def test_steps_not_a_list_points_at_the_value(tmp_path: Path) -> None:
         load_task(p)
     (q,) = e.value.problems
     assert (q.line, q.col) == (1, 8) and "got 5" in q.message
+
+
+def test_a_taught_record_or_cell_given_as_task_gets_one_clear_line(folder: Path) -> None:
+    for path, kind in ((folder / "taught" / "home.yaml", "a taught record"),
+                       (ROOT / "cells" / "sim.yaml", "a cell file")):
+        with pytest.raises(InputFileError) as e:
+            load_task(path)
+        (q,) = e.value.problems
+        assert (q.line, q.col) == (1, 1) and q.message.startswith(f"{kind}, not a task file")
+    typo = folder / "typo.yaml"
+    typo.write_text("task: x\nstpes:\n  - skill: wait\n")
+    with pytest.raises(InputFileError) as e:  # a typo still gets its did-you-mean
+        load_task(typo)
+    assert any("did you mean 'steps'" in q.message for q in e.value.problems)

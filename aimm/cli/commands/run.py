@@ -87,6 +87,14 @@ def run_task(task_path: str | Path, args) -> int:
                 {"file": p.file, "line": p.line, "col": p.col, "message": p.message}
                 for p in e.problems]})
         raise
+    if getattr(args, "resume", False):
+        import os
+
+        from tasks.runlog import last_log, read_log, resume_point
+
+        # nothing to resume is said before a cell is built or a line about running is printed
+        resume_point(read_log(last_log(args.log_dir or os.environ.get("AIMM_RUNS", "runs"),
+                                       task.name)))
     operator = make_operator(args)
     cell = load_cell(args.cell or task.cell, seed=args.seed, operator=operator)
     out = sys.stderr if args.json else sys.stdout

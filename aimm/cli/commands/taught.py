@@ -62,7 +62,8 @@ def do_list(args) -> int:
         emit_json({"folder": str(store.folder), "taught": rows})
         return 0
     if not rows:
-        print(f"no taught instances in {store.folder}")
+        print(f"no taught instances in {store.folder}"
+              + ("" if store.folder.is_dir() else " (no such folder)"))
         return 0
     t = Table("name", "skill", "version", "taught_at", "who", "cell", "frame",
               title=escape(str(store.folder)))
