@@ -1,12 +1,18 @@
-"""Benchmark: sim sensor speed on the demo cell's scene, fast path vs naive baseline, as JSON.
+"""Benchmark: sim sensor speed on the demo cell's scene, optimised path vs baselines, as JSON.
 
 Why CPU time next to wall time: the benchmark machine is shared (2 cores, other jobs running), so
 wall time includes time spent waiting for a core; ``process_time`` is what the renderer itself
-costs. Both are medians over repeated frames; the 1-minute load average is printed alongside.
+costs. Both are medians over repeated frames; the 1-minute load average is printed before and
+after, with the number of CPUs.
 
-Baselines (same run, same scene): ``cast_naive`` (array-of-structs ray caster that tests every
-ray against every object's bounding sphere, no tiles) for the camera frame, and casting all
-footprint sub-rays for every beam (``adaptive_footprint=False``) for the laser scan.
+Baselines (same run, same scene, same camera pose, same seeds):
+* ``render_rgbd_reference`` — the previous RGB-D render path (tiled SoA caster ``trace_shared``,
+  per-pixel shading tables, numpy structured-light model), kept callable in
+  ``primitives/sim/render_reference.py``; the optimised ``render_rgbd`` (image-grid caster
+  ``trace_grid``) is timed against it frame for frame, and the two frames are compared
+  (label / depth agreement) so the speed-up is not bought with a different sensor;
+* ``cast_naive`` (array-of-structs ray caster, bounding-sphere test on every ray) for the cast;
+* casting all footprint sub-rays for every beam (``adaptive_footprint=False``) for the laser.
 
 Run: ``.venv/bin/python benchmarks/bench_render.py [--repeat N]``
 """
@@ -30,7 +36,9 @@ from primitives.sim.laser import LaserParams, scan_laser  # noqa: E402
 from primitives.sim.profiler import ProfileParams, measure_profile  # noqa: E402
 from primitives.sim.raycast import cast_naive  # noqa: E402
 from primitives.sim.render import (StructuredLightModel, _cast_camera, camera_rays,  # noqa: E402
-                                   render_rgbd)
+                                   render, render_rgbd)
+from primitives.sim.render_reference import _cast_camera as _cast_camera_reference  # noqa: E402
+from primitives.sim.render_reference import render_reference, render_rgbd_reference  # noqa: E402
 from primitives.sim.scene import Box, Cylinder, Material, Plane, Scene, Sphere  # noqa: E402
 from primitives.sim.textures import checkerboard_texture, qr_texture  # noqa: E402
 
@@ -83,31 +91,76 @@ def timed(fn, repeat: int) -> dict:
         cpu.append(time.process_time() - c0)
     return {"wall_ms": round(1e3 * float(np.median(wall)), 2),
             "cpu_ms": round(1e3 * float(np.median(cpu)), 2),
-            "wall_min_ms": round(1e3 * float(np.min(wall)), 2)}
+            "wall_min_ms": round(1e3 * float(np.min(wall)), 2),
+            "cpu_min_ms": round(1e3 * float(np.min(cpu)), 2)}
+
+
+def interleaved(fns: dict, repeat: int) -> dict:
+    """Time several functions frame by frame in turn, so a load change hits all alike."""
+    for f in fns.values():
+        f()
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    for _ in range(repeat):
+        for k, f in fns.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            f()
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return {k: {"wall_ms": round(1e3 * float(np.median(wall[k])), 2),
+                "cpu_ms": round(1e3 * float(np.median(cpu[k])), 2),
+                "wall_min_ms": round(1e3 * float(np.min(wall[k])), 2),
+                "cpu_min_ms": round(1e3 * float(np.min(cpu[k])), 2)} for k in fns}
+
+
+def agreement(scene, T_cam, intr, model) -> dict:
+    """Same seed through both paths: how much of the frame is identical (the error models draw
+    the same random numbers in the same order, so only float rounding can differ)."""
+    a = render(scene, T_cam, intr, model, np.random.default_rng(7))
+    b = render_reference(scene, T_cam, intr, model, np.random.default_rng(7))
+    both = (a.depth > 0) & (b.depth > 0)
+    dd = np.abs(a.depth.astype(int) - b.depth.astype(int))
+    fin = np.isfinite(b.true_depth)
+    return {"labels_equal_fraction": round(float((a.labels == b.labels).mean()), 6),
+            "depth_equal_fraction": round(float((dd == 0).mean()), 6),
+            "depth_within_1mm_fraction": round(float((dd <= 1).mean()), 6),
+            "depth_valid_fraction": [round(float((a.depth > 0).mean()), 4), round(float((b.depth > 0).mean()), 4)],
+            "depth_valid_both_fraction": round(float(both.mean()), 4),
+            "true_depth_max_diff_m": float(np.abs(a.true_depth[fin] - b.true_depth[fin]).max()),
+            "color_max_abs_diff": int(np.abs(a.color.astype(int) - b.color.astype(int)).max()),
+            "color_diff_fraction": round(float((a.color != b.color).mean()), 6)}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=10)
+    ap.add_argument("--repeat", type=int, default=15)
     args = ap.parse_args()
     scene, source = demo_scene()
     rng = np.random.default_rng(0)
     # RGB-D camera on the platform, 0.7 m above the table, looking at the station board
     T_cam = look_at([0.05, 0.0, 1.45], [0.75, 0.0, 0.9])
     model = StructuredLightModel()
-    out: dict = {"scene": source, "objects": len(scene.objects), "load_avg_1min": round(os.getloadavg()[0], 2),
+    out: dict = {"scene": source, "objects": len(scene.objects), "load_avg_1min_before": round(os.getloadavg()[0], 2),
                  "cores": os.cpu_count(), "goal_rgbd_640x480_ms": 50.0}
     for w, h in ((640, 480), (1280, 960)):
         intr = CameraIntrinsics.from_fov(w, h, np.radians(58.0), D=np.array([0.04, -0.11, 0.0005, -0.0003, 0]))
-        key = f"rgbd_{w}x{h}"
-        out[key] = timed(lambda: render_rgbd(scene, T_cam, intr, model, rng), args.repeat)
-        out[f"cast_{w}x{h}"] = timed(lambda: _cast_camera(scene, T_cam, intr), args.repeat)
+        rep = args.repeat if w == 640 else max(3, args.repeat // 3)
+        t = interleaved({"optimised": lambda: render_rgbd(scene, T_cam, intr, model, rng),
+                         "reference": lambda: render_rgbd_reference(scene, T_cam, intr, model, rng)}, rep)
+        out[f"rgbd_{w}x{h}"] = t["optimised"]
+        out[f"baseline_rgbd_reference_{w}x{h}"] = t["reference"]
+        out[f"rgbd_speedup_cpu_{w}x{h}"] = round(t["reference"]["cpu_ms"] / max(t["optimised"]["cpu_ms"], 1e-6), 2)
+        c = interleaved({"optimised": lambda: _cast_camera(scene, T_cam, intr),
+                         "reference": lambda: _cast_camera_reference(scene, T_cam, intr)}, rep)
+        out[f"cast_{w}x{h}"] = c["optimised"]
+        out[f"baseline_cast_reference_{w}x{h}"] = c["reference"]
         rays_w = camera_rays(intr) @ T_cam[:3, :3].T
         out[f"baseline_cast_naive_{w}x{h}"] = timed(
             lambda: cast_naive(scene, T_cam[:3, 3], rays_w, pixel_angle=1.0 / intr.fx),
-            max(2, args.repeat // 3))
-        out[f"cast_speedup_{w}x{h}"] = round(out[f"baseline_cast_naive_{w}x{h}"]["cpu_ms"]
-                                             / max(out[f"cast_{w}x{h}"]["cpu_ms"], 1e-6), 2)
+            max(2, args.repeat // 5))
+        out[f"cast_speedup_vs_naive_{w}x{h}"] = round(out[f"baseline_cast_naive_{w}x{h}"]["cpu_ms"]
+                                                      / max(out[f"cast_{w}x{h}"]["cpu_ms"], 1e-6), 2)
+        out[f"agreement_with_reference_{w}x{h}"] = agreement(scene, T_cam, intr, model)
     out["rgbd_640x480_meets_goal_cpu"] = out["rgbd_640x480"]["cpu_ms"] <= 50.0
     out["rgbd_640x480_meets_goal_wall"] = out["rgbd_640x480"]["wall_ms"] <= 50.0
     # laser scanner on the platform, looking at the table and board
@@ -127,6 +180,7 @@ def main() -> int:
     T_prof = make_T(np.diag([1.0, -1.0, -1.0]), c + [0, 0, 0.15])
     out["profile_points"] = ProfileParams().n_points
     out["profile"] = timed(lambda: measure_profile(scene, T_prof, ProfileParams(), rng), args.repeat)
+    out["load_avg_1min_after"] = round(os.getloadavg()[0], 2)
     print(json.dumps(out, indent=2))
     return 0
 

@@ -14,7 +14,9 @@ anti-aliased the way a real pixel integrates them rather than aliased by point s
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -751,7 +753,27 @@ def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, pixel_angle: float
 # row per face, looked up by a per-pixel surface key); only curved or textured surfaces are shaded
 # per pixel, and only on the pixels they won.
 
+_ROW3 = np.ones((1, 3), np.uint8)
 _ZNEAR = 1e-9  # m: faces are clipped to z >= this before projection (rays all have z > 0)
+
+
+def _hull2d(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Convex hull (Andrew's monotone chain, float64) of a few 2D points, counter-clockwise."""
+    pts = sorted(set(pts))
+    if len(pts) < 3:
+        return pts
+
+    def half(seq):
+        out: list[tuple[float, float]] = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(reversed(pts))
+    return lower[:-1] + upper[:-1]
 
 
 @dataclass
@@ -788,11 +810,27 @@ class RayGrid:
                    np.ascontiguousarray(D[..., 2]), tile, tiles(xn, np.min), tiles(xn, np.max),
                    tiles(yn, np.min), tiles(yn, np.max))
 
+    def workspace(self):
+        """Per-thread scratch buffers sized for the whole image (no page faults per face)."""
+        loc = self.__dict__.setdefault("_local", threading.local())
+        ws = getattr(loc, "ws", None)
+        if ws is None:
+            n = self.H * self.W
+            ws = loc.ws = SimpleNamespace(pt=np.empty(3 * n, np.float32), m8=np.empty(n, np.uint8),
+                                          bb=np.empty(n, bool))
+        return ws
+
     def rect(self, pts: np.ndarray) -> tuple[int, int, int, int] | None:
         """Pixel rectangle (r0, r1, c0, c1) holding every ray that meets the convex hull of the
-        camera-frame points ``pts`` (n,3), or None when no ray can. Conservative: the hull is
-        clipped to z >= _ZNEAR, projected, and every tile whose ray bounds meet the projected
-        bounding box is kept."""
+        camera-frame points ``pts`` (n,3), or None when no ray can (see ``region``)."""
+        reg = self.region(pts)
+        return None if reg is None else reg[0]
+
+    def region(self, pts: np.ndarray, polygon_min_tiles: int = 48):
+        """(rect, tile mask or None) of the rays that can meet the convex hull of ``pts``.
+        Conservative: the hull is clipped to z >= _ZNEAR and projected; tiles whose ray bounds
+        miss its bounding box are dropped, and for large rectangles also the tiles lying wholly
+        outside one edge of the projected convex polygon (``mask`` over the rectangle's tiles)."""
         z = pts[:, 2]
         front = z >= _ZNEAR
         if not front.any():
@@ -810,8 +848,29 @@ class RayGrid:
             return None
         cols = np.flatnonzero(sel.any(axis=0))
         k = self.tile
-        return (int(rows[0]) * k, min(self.H, (int(rows[-1]) + 1) * k),
-                int(cols[0]) * k, min(self.W, (int(cols[-1]) + 1) * k))
+        a, b, c, d = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        rect = (a * k, min(self.H, b * k), c * k, min(self.W, d * k))
+        if (b - a) * (d - c) < polygon_min_tiles:
+            return rect, None
+        mask = sel[a:b, c:d].copy()
+        hull = _hull2d(list(zip(xn.tolist(), yn.tolist())))
+        if len(hull) < 3:
+            return rect, mask
+        ctr = (sum(p[0] for p in hull) / len(hull), sum(p[1] for p in hull) / len(hull))
+        x0, x1 = self.txmin[a:b, c:d], self.txmax[a:b, c:d]
+        y0, y1 = self.tymin[a:b, c:d], self.tymax[a:b, c:d]
+        for p, q in zip(hull, hull[1:] + hull[:1]):
+            nx, ny = q[1] - p[1], p[0] - q[0]  # edge normal; orient it away from the centre
+            off = nx * p[0] + ny * p[1]
+            if nx * ctr[0] + ny * ctr[1] > off:
+                nx, ny, off = -nx, -ny, -off
+            scale = abs(nx) + abs(ny)
+            if scale == 0:
+                continue
+            # smallest n.(x, y) over each tile's bounding box: beyond the edge -> no ray inside
+            lo = (nx * (x0 if nx > 0 else x1)) + (ny * (y0 if ny > 0 else y1))
+            mask &= lo <= off + 1e-9 * scale * (1.0 + abs(p[0]) + abs(p[1]))
+        return rect, mask
 
 
 @dataclass
@@ -947,29 +1006,54 @@ def _face_matrix(R: np.ndarray, o_l: np.ndarray, a: int, f: float) -> np.ndarray
     return M
 
 
-def _visible_spans(t2: np.ndarray, rect: tuple[int, int, int, int], lb: float,
-                   k: int) -> list[tuple[int, int, int, int]]:
-    """Sub-rectangles of ``rect`` whose tiles are not all nearer than ``lb`` already: a surface
-    that cannot come nearer than ``lb`` is only cast where some pixel still sees farther."""
+def _visible_spans(t2: np.ndarray, rect: tuple[int, int, int, int], mask: np.ndarray | None,
+                   lb: float | None, k: int) -> list[tuple[int, int, int, int]]:
+    """Sub-rectangles of ``rect`` covering the tiles that are in ``mask`` (None = all) and, when
+    ``lb`` is given, not already all nearer than ``lb``: a surface that cannot come nearer than
+    ``lb`` is only cast where some pixel still sees farther."""
     r0, r1, c0, c1 = rect
-    nr, nc = (r1 - r0) // k, (c1 - c0) // k
-    if nr * nc < 8 or (r1 - r0) % k or (c1 - c0) % k:
+    nr, nc = -(-(r1 - r0) // k), -(-(c1 - c0) // k)
+    if nr * nc < 8 or (mask is None and lb is None):
         return [rect]
-    need = t2[r0:r1, c0:c1].reshape(nr, k, nc, k).max(axis=(1, 3)) >= lb
-    rows = need.any(axis=1)
-    if not rows.any():
-        return []
-    first = need.argmax(axis=1)
-    last = nc - 1 - need[:, ::-1].argmax(axis=1)
-    spans: list[list[int]] = []  # [row_start, row_end, col_first, col_last] in tiles
-    for r in np.flatnonzero(rows).tolist():
-        a, b = int(first[r]), int(last[r])
-        if spans and spans[-1][1] == r and abs(spans[-1][2] - a) + abs(spans[-1][3] - b) <= 2:
-            sp = spans[-1]
-            sp[1], sp[2], sp[3] = r + 1, min(sp[2], a), max(sp[3], b)
+    need = mask
+    if lb is not None and (r1 - r0) % k == 0 and (c1 - c0) % k == 0:
+        # any pixel of the tile farther than lb <=> the tile mean of (t2 > lb) is not 0
+        _, far = cv2.threshold(t2[r0:r1, c0:c1], lb, 1.0, cv2.THRESH_BINARY)
+        far = cv2.resize(far, (nc, nr), interpolation=cv2.INTER_AREA) > 0
+        need = far if need is None else (need & far)
+    if need is None:
+        return [rect]
+    if need.all():
+        return [rect]
+    # runs of needed tiles per tile row (gaps of <= 2 tiles bridged by a 1x3 closing) ...
+    closed = cv2.morphologyEx(need.view(np.uint8), cv2.MORPH_CLOSE, _ROW3)
+    p = np.zeros((nr, nc + 2), np.int8)
+    p[:, 1:-1] = closed
+    dif = np.diff(p, axis=1)
+    rs, cs = np.nonzero(dif == 1)
+    ce = np.nonzero(dif == -1)[1]
+    # ... stacked into bands while the next row's run stays within 2 tiles of the band's span
+    spans: list[list[int]] = []  # [tile row start, row end, col first, col last]
+    open_bands: list[list[int]] = []
+    new_open: list[list[int]] = []
+    cur = -1
+    for r, a, b in zip(rs.tolist(), cs.tolist(), (ce - 1).tolist()):
+        if r != cur:
+            open_bands = new_open if r == cur + 1 else []
+            new_open = []
+            cur = r
+        for sp in open_bands:
+            if abs(sp[2] - a) + abs(sp[3] - b) <= 2:
+                sp[1], sp[2], sp[3] = r + 1, min(sp[2], a), max(sp[3], b)
+                open_bands.remove(sp)
+                new_open.append(sp)
+                break
         else:
-            spans.append([r, r + 1, a, b])
-    return [(r0 + a * k, r0 + b * k, c0 + c * k, c0 + (d + 1) * k) for a, b, c, d in spans]
+            sp = [r, r + 1, a, b]
+            spans.append(sp)
+            new_open.append(sp)
+    return [(r0 + a * k, min(r1, r0 + b * k), c0 + c * k, min(c1, c0 + (d + 1) * k))
+            for a, b, c, d in spans]
 
 
 def _curved_into(e: tuple, grid: RayGrid, t2: np.ndarray, key: np.ndarray,
@@ -1054,9 +1138,10 @@ def trace_grid(scene: Scene, T_ray_objs: list[np.ndarray], grid: RayGrid,
                 corners[:, a] = f
                 corners[:, b] = [-h[b], h[b], h[b], -h[b]]
                 corners[:, cc] = [-h[cc], -h[cc], h[cc], h[cc]]
-                rect = grid.rect(corners @ R.T + c)
-                if rect is None:
+                reg = grid.region(corners @ R.T + c)
+                if reg is None:
                     continue
+                rect = reg
                 side = 1.0 if o_l[a] > f else -1.0
                 dist = abs(o_l[a] - f)
                 key = add_surface(side * R[:, a], dist,
@@ -1075,9 +1160,10 @@ def trace_grid(scene: Scene, T_ray_objs: list[np.ndarray], grid: RayGrid,
                 hb = (obj.radius, obj.radius, obj.height / 2.0)
             box = np.array([[sx * hb[0], sy * hb[1], sz * hb[2]] for sx in (-1, 1) for sy in (-1, 1)
                             for sz in (-1, 1)])
-            rect = grid.rect(box @ R.T + c)
-            if rect is None:
+            reg = grid.region(box @ R.T + c)
+            if reg is None:
                 continue
+            rect = reg
             keys = [add_surface((0, 0, 0), 0.0)]  # curved: per-pixel normal
             if shape is Cylinder:
                 for zc in (obj.height / 2.0, -obj.height / 2.0):
@@ -1089,20 +1175,24 @@ def trace_grid(scene: Scene, T_ray_objs: list[np.ndarray], grid: RayGrid,
     nkeys = len(s_obj)
     key = np.zeros((H, W), dtype=np.uint8 if nkeys <= 256 else np.int32)
     Dg = grid.D
+    ws = grid.workspace()
     work = [(e[0], 0, i) for i, e in enumerate(faces)] + [(e[0], 1, i) for i, e in enumerate(curved)]
     work.sort()  # near first: far surfaces then skip the tiles nearer ones already cover
     drawn = False
     for lb, kind, i in work:
         e = faces[i] if kind == 0 else curved[i]
-        spans = _visible_spans(t2, e[-1], lb, grid.tile) if drawn else [e[-1]]
+        (rect, tmask) = e[-1]
+        spans = _visible_spans(t2, rect, tmask, lb if drawn else None, grid.tile)
         for r0, r1, c0, c1 in spans:
             if kind == 0:
                 _, kk, M, lo, hi, _ = e
-                out = cv2.perspectiveTransform(Dg[r0:r1, c0:c1], M)
-                m = cv2.inRange(out, lo, hi)
+                n = (r1 - r0) * (c1 - c0)
+                out = cv2.perspectiveTransform(Dg[r0:r1, c0:c1], M,
+                                               dst=ws.pt[:3 * n].reshape(r1 - r0, c1 - c0, 3))
+                m = cv2.inRange(out, lo, hi, dst=ws.m8[:n].reshape(r1 - r0, c1 - c0))
                 tv = out[..., 2]
                 btv = t2[r0:r1, c0:c1]
-                better = tv < btv
+                better = np.less(tv, btv, out=ws.bb[:n].reshape(r1 - r0, c1 - c0))
                 better &= m.view(bool)
                 np.copyto(btv, tv, where=better)
                 np.copyto(key[r0:r1, c0:c1], kk, where=better)
@@ -1116,8 +1206,8 @@ def trace_grid(scene: Scene, T_ray_objs: list[np.ndarray], grid: RayGrid,
     keyf = key.reshape(-1)
     tf = t2.reshape(-1)
 
-    def won(kk, rect):
-        r0, r1, c0, c1 = rect
+    def won(kk, reg):
+        r0, r1, c0, c1 = reg[0]
         rr, cc = np.nonzero(key[r0:r1, c0:c1] == kk)
         return (rr + r0) * W + (cc + c0)
 
