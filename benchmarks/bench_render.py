@@ -77,7 +77,7 @@ def demo_scene() -> tuple[Scene, str]:
         s.add(Cylinder(f"cap{i}", make_T(t=[0.3 + 0.08 * i, -0.52, 0.7575]), Material((0, 140, 255)),
                        radius=0.02, height=0.015))
     s.add(Box("workpiece", make_T(t=[0.58, 0.08, 0.745]), Material((170, 170, 175)), size=(0.2, 0.12, 0.05)))
-    s.add(Sphere("cal_sphere", make_T(t=[0.35, -0.15, 0.7875]), Material((220, 220, 220)), radius=0.009525))
+    s.add(Sphere("cal_sphere", make_T(t=[0.35, -0.15, 0.796]), Material((220, 220, 220)), radius=0.01905))
     return s, "built-in"
 
 

@@ -45,10 +45,10 @@ world:
     # workpiece for scan-based path teaching (seed 000)
     - {name: workpiece, type: box, pose: [0.58, 0.08, 0.745, 0, 0, 0.15], size: [0.20, 0.12, 0.05],
        color: [170, 170, 175], reflectivity: 0.8, tags: [workpiece]}
-    # metrology artefacts (seed 002): 19.05 mm sphere on a stem, 60.3 mm tube lying along y
+    # metrology artefacts (seed 002): sphere of radius 19.05 mm (a 1.5 in ball) on a stem, 60.3 mm tube along y
     - {name: sphere_stem, type: cylinder, pose: [0.35, -0.15, 0.75, 0, 0, 0], radius: 0.004,
        height: 0.06, color: [80, 80, 80]}
-    - {name: cal_sphere, type: sphere, pose: [0.35, -0.15, 0.7875, 0, 0, 0], radius: 0.009525,
+    - {name: cal_sphere, type: sphere, pose: [0.35, -0.15, 0.796, 0, 0, 0], radius: 0.01905,
        color: [220, 220, 220], reflectivity: 0.9, tags: [calibration_sphere]}
     - {name: tube, type: cylinder, pose: [0.72, -0.20, 0.75015, 1.5708, 0, 0], radius: 0.03015,
        height: 0.25, color: [190, 190, 195], reflectivity: 0.85, tags: [tube]}

@@ -35,7 +35,7 @@ def _script(cell, rng=0):
     script += [{"guide": T_to_ur(T @ tcp)} for _, T in poses]
     # one careless move off the sphere during the translation phase: must not be recorded
     off = poses[1][1].copy()
-    off[:3, 3] += [0.06, 0.0, 0.0]
+    off[:3, 3] += [0.10, 0.0, 0.0]  # well clear of the 19.05 mm sphere and the laser fan
     script.insert(3, {"guide": T_to_ur(off @ tcp)})
     script.append(True)  # apply the TCP
     return script, R
