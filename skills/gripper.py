@@ -6,12 +6,20 @@ step that missed it instead of three steps later.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field
 
 from skills.base import Skill, SkillParams, SkillResult
 from skills.failures import SkillFailure, execution, postcondition
+
+
+def check_fault(result: Any, skill: str) -> None:
+    """A fault the gripper reports with its result (not raised) fails the step as a fault, so
+    it is never mistaken for 'no object'."""
+    if getattr(result, "fault", None):
+        raise execution("gripper.fault", f"gripper fault: {result.fault}",
+                        recovery="check the gripper cable and re-activate it", skill=skill)
 
 
 class GripperOpenParams(SkillParams):
@@ -36,9 +44,7 @@ class GripperOpen(Skill):
 
     def execute(self, ctx, p: GripperOpenParams) -> SkillResult:
         r = ctx.gripper.open(speed=p.speed, force=p.force)
-        if r.fault:
-            raise execution("gripper.fault", f"gripper fault: {r.fault}",
-                            recovery="check the gripper cable and re-activate it", skill=self.name)
+        check_fault(r, self.name)
         ctx.world_model.held_object = None
         return SkillResult(outputs={"width": r.width})
 
@@ -55,9 +61,7 @@ class GripperClose(Skill):
 
     def execute(self, ctx, p: GripperCloseParams) -> SkillResult:
         r = ctx.gripper.grasp(width=p.width, speed=p.speed, force=p.force)
-        if r.fault:
-            raise execution("gripper.fault", f"gripper fault: {r.fault}",
-                            recovery="check the gripper cable and re-activate it", skill=self.name)
+        check_fault(r, self.name)
         ctx.world_model.held_object = p.object if r.object_detected else None
         return SkillResult(outputs={"width": r.width, "object_detected": r.object_detected})
 

@@ -14,6 +14,7 @@ from pydantic import Field
 from skills.base import (FrameName, PoseVector, Skill, SkillParams, SkillResult, frame_failures,
                          offset_along_tool, pose_in_base, reach_failure)
 from skills.failures import SkillFailure, execution, postcondition, precondition
+from skills.gripper import check_fault
 from skills.move_to import teach_pose
 
 
@@ -84,6 +85,7 @@ class Pick(Skill):
         arm.move_linear(T, speed=p.speed)
         ctx.progress(0.6, "grasp")
         r = gripper.grasp(width=p.width, force=p.force)
+        check_fault(r, self.name)
         if not r.object_detected:
             gripper.open()
             arm.move_linear(T_app, speed=p.speed)

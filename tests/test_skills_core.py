@@ -107,6 +107,13 @@ def test_pick_place_world_model_and_missed_part() -> None:
         pick.run(ctx, pp)
     assert e.value.code == "pick.no_object" and e.value.category is Category.EXECUTION
     assert pick.state == "failed" and ctx.world_model.held_object is None
+    # a fault reported with the grasp result is a gripper fault, not a missing part
+    from primitives.interfaces import GraspResult
+
+    cell.gripper.grasp = lambda **kw: GraspResult(False, 0.0, fault="finger blocked")
+    with pytest.raises(SkillFailure) as e:
+        pick.run(ctx, pp)
+    assert e.value.code == "gripper.fault" and "finger blocked" in e.value.message
 
 
 def test_frame_relative_pose_needs_calibrated_frame() -> None:
