@@ -41,6 +41,10 @@ def test_ping_jobs_detect_json(capsys, port) -> None:
     assert rc == 0 and d["count"] == 3 and len(d["detections"]) == 3
     rc, out, _ = run(capsys, "vision", "detect", "rotor_caps", "--port", str(port), "--image", str(IMG))
     assert rc == 0 and "3 object(s)" in out
+    # --encoding mono8 on a colour PNG converts it (was "mono8 needs a mono image")
+    rc, out, _ = run(capsys, "vision", "detect", "rotor_caps", "--port", str(port), "--image", str(IMG),
+                     "--encoding", "mono8", "--json")
+    assert rc == 0 and json.loads(out)["count"] == 3
 
 
 def test_run_test_exit_codes(capsys, port, tmp_path: Path) -> None:
@@ -62,6 +66,12 @@ def test_errors_are_one_line(capsys, port) -> None:
     assert rc == 1 and "cannot connect" in err and err.count("\n") == 1
     rc, _, err = run(capsys, "vision", "detect", "rotor_caps", "--port", str(port), "--image", "/nope.png")
     assert rc == 1 and "image not found" in err
+    # a file that is not an image: one line naming it (was a traceback)
+    rc, _, err = run(capsys, "vision", "detect", "rotor_caps", "--port", str(port), "--image", __file__)
+    assert rc == 1 and err.count("\n") == 1 and "not an image" in err and Path(__file__).name in err
+    with pytest.raises(SystemExit) as e:
+        main(["vision", "detect", "rotor_caps", "--port", str(port), "--image", str(IMG), "--camera", "x"])
+    assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err
     rc, _, err = run(capsys, "vision-server", "--host", "0.0.0.0", "--port", "0")
     assert rc == 1 and "without a token" in err
     rc, _, err = run(capsys, "vision-server", "--token-env", "AIMM_NO_SUCH_VAR_X", "--port", "0")

@@ -28,7 +28,7 @@ import numpy as np
 
 from vision_protocol import auth, messages
 from vision_protocol.codec import DEFAULT_MAX_FRAME, Frame, FrameDecoder, encode_parts
-from vision_protocol.errors import (AuthenticationError, ConnectionLost, DeadlineExceeded,
+from vision_protocol.errors import (AuthenticationError, BadImage, ConnectionLost, DeadlineExceeded,
                                     ErrorCode, FrameError, ServerError, VisionError)
 from vision_protocol.messages import DetectResult, TestResult
 
@@ -414,7 +414,10 @@ def encode_image_arg(image: Any, encoding: str | None = None) -> tuple[dict[str,
     if isinstance(image, (str, Path)):
         p = Path(image)
         enc = _SUFFIX_ENCODING.get(p.suffix.lower())
-        data = p.read_bytes()
+        try:
+            data = p.read_bytes()
+        except OSError as e:
+            raise BadImage(f"cannot read image {p}: {e.strerror or e}") from None
         if enc and encoding in (None, enc):
             dims = messages.compressed_dimensions(data, enc)
             meta: dict[str, Any] = {"encoding": enc}
@@ -423,8 +426,13 @@ def encode_image_arg(image: Any, encoding: str | None = None) -> tuple[dict[str,
             return meta, data
         import cv2
 
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        flag = cv2.IMREAD_GRAYSCALE if encoding == "mono8" else cv2.IMREAD_COLOR
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
         if img is None:
-            raise ValueError(f"cannot read image {p}")
+            raise BadImage(f"{p}: not an image file OpenCV can decode")
+    else:
+        img = np.asarray(image)
+    try:
         return messages.encode_image(img, encoding)
-    return messages.encode_image(np.asarray(image), encoding)
+    except ValueError as e:
+        raise BadImage(str(e)) from None

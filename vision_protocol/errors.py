@@ -63,6 +63,10 @@ class AuthenticationError(VisionError):
     """The server rejected our token, or could not prove it knows the token itself."""
 
 
+class BadImage(VisionError, ValueError):
+    """Client side: an image argument that cannot be read or encoded (a ValueError too)."""
+
+
 class ServerError(VisionError):
     """An ``error`` reply from the server: ``code`` (negative int), ``name``, ``message``."""
 
