@@ -29,6 +29,7 @@ from aimm.geometry.camera import CameraIntrinsics
 from primitives.interfaces import Camera, ImageFrame, Mount, ZoomCamera
 from primitives.sim.render import ColorModel, render
 from primitives.sim.scene import Scene
+from primitives.sim.sensor import SimSensor
 
 # ----------------------------------------------------------------------- config plumbing
 
@@ -220,7 +221,7 @@ def _believed_intrinsics(p: dict, base_dir: Path | None) -> CameraIntrinsics | N
 # ------------------------------------------------------------------------------- camera
 
 
-class SimCamera(Camera):
+class SimCamera(SimSensor, Camera):
     """Fixed-lens colour camera. ``intrinsics()`` is the calibration the cell provides
     (``camera_info`` file) or, without one, the true lens."""
 
@@ -229,23 +230,11 @@ class SimCamera(Camera):
                  name: str = "camera", color_model: ColorModel | None = None,
                  believed: CameraIntrinsics | None = None,
                  clock: Callable[[], float] | None = None) -> None:
-        self._scene = scene
-        self._pose_fn = pose_fn
+        self._init_sim(scene, pose_fn, rng, name, clock)
         self._true = intrinsics
         self._believed = believed
-        self._rng = rng if rng is not None else np.random.default_rng()
-        self.name = name
         self.color_model = color_model or ColorModel()
-        self._clock = clock or time.time
         self.last_truth = None  # RenderResult of the last capture (ground truth for tests)
-
-    @property
-    def scene(self) -> Scene:
-        return self._scene() if callable(self._scene) else self._scene
-
-    def true_pose(self) -> np.ndarray:
-        """TRUE ``T_world_camera`` (optical frame) now."""
-        return np.asarray(self._pose_fn(), dtype=float)
 
     def true_intrinsics(self) -> CameraIntrinsics:
         return self._true

@@ -34,6 +34,7 @@ from aimm.geometry.transforms import transform_points
 from primitives.interfaces import LaserScan, LaserScanner3D
 from primitives.sim.raycast import cast
 from primitives.sim.scene import Scene
+from primitives.sim.sensor import SimSensor
 
 
 @dataclass(frozen=True)
@@ -181,25 +182,14 @@ def scan_to_world(scan: LaserScan, T_world_laser: np.ndarray) -> np.ndarray:
     return transform_points(T_world_laser, scan.valid_points())
 
 
-class SimLaserScanner3D(LaserScanner3D):
+class SimLaserScanner3D(SimSensor, LaserScanner3D):
     """The simulated rotating line scanner. ``pose_fn()`` returns the TRUE ``T_world_laser``."""
 
     def __init__(self, scene: Scene | Callable[[], Scene], pose_fn: Callable[[], np.ndarray],
                  params: LaserParams | None = None, rng: np.random.Generator | None = None,
                  name: str = "laser", clock: Callable[[], float] | None = None) -> None:
-        self._scene = scene
-        self._pose_fn = pose_fn
+        self._init_sim(scene, pose_fn, rng, name, clock)
         self.params = params or LaserParams()
-        self._rng = rng if rng is not None else np.random.default_rng()
-        self.name = name
-        self._clock = clock or time.time
-
-    @property
-    def scene(self) -> Scene:
-        return self._scene() if callable(self._scene) else self._scene
-
-    def true_pose(self) -> np.ndarray:
-        return np.asarray(self._pose_fn(), dtype=float)
 
     def scan(self) -> LaserScan:
         return scan_laser(self.scene, self.true_pose(), self.params, self._rng, self._clock())

@@ -25,6 +25,7 @@ import numpy as np
 from primitives.interfaces import Profile, ProfileSensor
 from primitives.sim.raycast import cast
 from primitives.sim.scene import Scene
+from primitives.sim.sensor import SimSensor
 
 
 @dataclass(frozen=True)
@@ -109,25 +110,14 @@ def measure_profile(scene: Scene, T_world_sensor: np.ndarray, params: ProfilePar
                    timestamp=time.time() if timestamp is None else float(timestamp))
 
 
-class SimProfileSensor(ProfileSensor):
+class SimProfileSensor(SimSensor, ProfileSensor):
     """The simulated profiler. ``pose_fn()`` returns the TRUE ``T_world_sensor`` at measurement."""
 
     def __init__(self, scene: Scene | Callable[[], Scene], pose_fn: Callable[[], np.ndarray],
                  params: ProfileParams | None = None, rng: np.random.Generator | None = None,
                  name: str = "profiler", clock: Callable[[], float] | None = None) -> None:
-        self._scene = scene
-        self._pose_fn = pose_fn
+        self._init_sim(scene, pose_fn, rng, name, clock)
         self.params = params or ProfileParams()
-        self._rng = rng if rng is not None else np.random.default_rng()
-        self.name = name
-        self._clock = clock or time.time
-
-    @property
-    def scene(self) -> Scene:
-        return self._scene() if callable(self._scene) else self._scene
-
-    def true_pose(self) -> np.ndarray:
-        return np.asarray(self._pose_fn(), dtype=float)
 
     def measure(self) -> Profile:
         return measure_profile(self.scene, self.true_pose(), self.params, self._rng, self._clock())

@@ -11,7 +11,6 @@ z forward); depth is registered to the colour image (with the model's small misr
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -24,6 +23,7 @@ from primitives.sim.camera import (_believed_intrinsics, _dataclass_from, config
                                    intrinsics_from_params, sim_device_args)
 from primitives.sim.render import ColorModel, RenderResult, StructuredLightModel, render
 from primitives.sim.scene import Scene
+from primitives.sim.sensor import SimSensor
 
 #: Xtion Pro Live colour camera: ~58 x 45 deg FOV; mild barrel distortion
 DEFAULT_HFOV_DEG = 58.0
@@ -38,32 +38,20 @@ class RGBDTruth:
     result: RenderResult
 
 
-class SimRGBDCamera(RGBDCamera):
+class SimRGBDCamera(SimSensor, RGBDCamera):
     def __init__(self, scene: Scene | Callable[[], Scene], pose_fn: Callable[[], np.ndarray],
                  intrinsics: CameraIntrinsics | None = None,
                  model: StructuredLightModel | None = None, rng: np.random.Generator | None = None,
                  name: str = "rgbd", color_model: ColorModel | None = None,
                  believed: CameraIntrinsics | None = None,
                  clock: Callable[[], float] | None = None) -> None:
-        self._scene = scene
-        self._pose_fn = pose_fn
+        self._init_sim(scene, pose_fn, rng, name, clock)
         self._true = intrinsics or CameraIntrinsics.from_fov(
             640, 480, np.radians(DEFAULT_HFOV_DEG), name, np.array(DEFAULT_D))
         self._believed = believed
         self.model = model or StructuredLightModel()
         self.color_model = color_model or ColorModel()
-        self._rng = rng if rng is not None else np.random.default_rng()
-        self.name = name
-        self._clock = clock or time.time
         self.last_truth: RGBDTruth | None = None
-
-    @property
-    def scene(self) -> Scene:
-        return self._scene() if callable(self._scene) else self._scene
-
-    def true_pose(self) -> np.ndarray:
-        """TRUE ``T_world_camera`` (colour optical frame) now."""
-        return np.asarray(self._pose_fn(), dtype=float)
 
     def true_intrinsics(self) -> CameraIntrinsics:
         return self._true
