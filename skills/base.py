@@ -176,14 +176,7 @@ class Skill:
                 raise execution(f"{self.name}.failed", result.message or "the skill reported "
                                 "failure", skill=self.name)
         except BaseException as exc:  # noqa: BLE001 - every exit is categorised
-            failure = from_exception(exc, self.name)
-            if failure.category is Category.CANCELLED:
-                lc.abort()  # type: ignore[attr-defined]
-            else:
-                lc.fail()  # type: ignore[attr-defined]
-            if failure is exc:
-                raise
-            raise failure from exc
+            self._raise_categorised(exc, on_cancel=lc.abort)  # type: ignore[attr-defined]
         lc.succeed()  # type: ignore[attr-defined]
         return result
 
@@ -195,16 +188,21 @@ class Skill:
             if not isinstance(params, self.Params):
                 params = self.parse_params(params)  # type: ignore[arg-type]
         except BaseException as exc:  # noqa: BLE001
-            failure = from_exception(exc, self.name)
-            if failure.category is Category.CANCELLED:
-                lc.cancel_teach()  # type: ignore[attr-defined]
-            else:
-                lc.fail()  # type: ignore[attr-defined]
-            if failure is exc:
-                raise
-            raise failure from exc
+            self._raise_categorised(exc, on_cancel=lc.cancel_teach)  # type: ignore[attr-defined]
         lc.taught()  # type: ignore[attr-defined]
         return params
+
+    def _raise_categorised(self, exc: BaseException, on_cancel: Any) -> None:
+        """Move the lifecycle to aborted/cancelled or failed, then raise ``exc`` as a
+        ``SkillFailure`` (device errors, Ctrl-C and bugs all end up categorised)."""
+        failure = from_exception(exc, self.name)
+        if failure.category is Category.CANCELLED:
+            on_cancel()
+        else:
+            self.lifecycle.fail()  # type: ignore[attr-defined]
+        if failure is exc:
+            raise exc
+        raise failure from exc
 
 
 # ------------------------------------------------------------------ helpers for skills
