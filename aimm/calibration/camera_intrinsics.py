@@ -41,9 +41,13 @@ def board_object_points(cols: int, rows: int, square: float) -> np.ndarray:
 
 
 def read_gray(path: str | Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    try:
+        data = np.fromfile(str(path), np.uint8)  # imdecode: no OpenCV warning on stderr
+    except OSError:
+        raise InputFileError.at(path, "file not found") from None
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if img is None:
-        raise InputFileError.at(path, "cannot read image (missing or not an image file)")
+        raise InputFileError.at(path, "not an image file OpenCV can decode")
     return img
 
 
@@ -106,8 +110,8 @@ def calibrate_camera(images: Sequence[str | Path], pattern: tuple[int, int], squ
     for path in images:
         try:
             gray = read_gray(path)
-        except InputFileError:
-            rejected.append({"image": str(path), "reason": "cannot read image"})
+        except InputFileError as e:
+            rejected.append({"image": str(path), "reason": e.problems[0].message if e.problems else str(e)})
             continue
         if size is None:
             size = (gray.shape[1], gray.shape[0])
@@ -123,7 +127,8 @@ def calibrate_camera(images: Sequence[str | Path], pattern: tuple[int, int], squ
         img_pts.append(corners.astype(np.float32).reshape(-1, 1, 2))
         used.append(str(path))
     if len(used) < min_images:
-        names = ", ".join(Path(r["image"]).name for r in rejected[:5])
+        names = "; ".join(f'{Path(r["image"]).name}: {r["reason"]}' for r in rejected[:5])
+        names += f"; and {len(rejected) - 5} more" if len(rejected) > 5 else ""
         raise CalibrationError(f"board found in only {len(used)} image(s), need at least {min_images}"
                                + (f" (rejected: {names})" if names else ""))
     flags = 0
