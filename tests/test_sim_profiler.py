@@ -58,3 +58,6 @@ def test_device_determinism():
     a = SimProfileSensor(s, lambda: T, rng=np.random.default_rng(3)).measure()
     b = SimProfileSensor(s, lambda: T, rng=np.random.default_rng(3)).measure()
     assert np.array_equal(a.z, b.z, equal_nan=True)
+    c = SimProfileSensor(s, lambda: T, rng=np.random.default_rng(4)).measure()
+    both = a.valid & c.valid
+    assert both.sum() > 50 and not np.array_equal(a.z[both], c.z[both])  # the noise is real

@@ -117,5 +117,12 @@ def test_corrupt_and_mismatched_files_name_file_and_line(tmp_path) -> None:
 def test_bad_names_refused(tmp_path) -> None:
     from aimm.errors import AimmError
 
-    with pytest.raises(AimmError):
-        TaughtStore(tmp_path).save("../evil", rec())
+    store = TaughtStore(tmp_path / "lib")
+    for bad in ("../evil", "a/b", "", ".hidden", "x" * 101, "sp ace", "/abs"):
+        with pytest.raises(AimmError, match="bad taught-instance name"):
+            store.save(bad, rec())
+        with pytest.raises(AimmError, match="bad taught-instance name"):
+            store.load(bad)
+    assert sorted(p.name for p in tmp_path.rglob("*.yaml")) == []  # nothing written anywhere
+    store.save("cap-1.v2_ok", rec())
+    assert store.names() == ["cap-1.v2_ok"]
