@@ -423,11 +423,9 @@ def start_reference_server(job_file: str, port: int, timeout: float) -> tuple[ob
     log = tempfile.NamedTemporaryFile("w+", prefix="aimm-vision-server-", suffix=".log", delete=False)
     import os
 
-    import aimm
-
-    # run from the directory that holds the aimm package: a folder named "aimm" in the caller's
-    # working directory must not shadow it
-    root = os.path.dirname(os.path.dirname(os.path.abspath(aimm.__file__)))
+    # run from the directory that holds the installed packages (skills/ sits beside aimm/): a
+    # folder named "aimm" in the caller's working directory must not shadow the package
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     proc = subprocess.Popen([sys.executable, "-u", "-m", "aimm", "vision-server", "--config",
                              os.path.abspath(job_file), "--port", str(port)], stdout=log,
                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, cwd=root)
