@@ -225,9 +225,19 @@ def sample_texture(tex: np.ndarray, u: np.ndarray, v: np.ndarray,
 
 def _remap_level(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     h, w = img.shape[:2]
-    mx = (u * w - 0.5).astype(np.float32).reshape(1, -1)
-    my = (v * h - 0.5).astype(np.float32).reshape(1, -1)
-    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1, img.shape[2])
+    n = len(u)
+    cols = min(n, 4096)  # remap wants maps narrower than 32767
+    rows = -(-n // cols)
+    mx = np.empty(rows * cols, np.float32)
+    my = np.empty(rows * cols, np.float32)
+    np.multiply(u, w, out=mx[:n], casting="unsafe")
+    np.multiply(v, h, out=my[:n], casting="unsafe")
+    mx[n:], my[n:] = 0.0, 0.0
+    mx -= 0.5
+    my -= 0.5
+    out = cv2.remap(img, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, img.shape[2])[:n]
 
 
 def sample_texture_fast(tex: np.ndarray, u: np.ndarray, v: np.ndarray,
