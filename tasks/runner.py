@@ -26,7 +26,7 @@ from typing import Any
 from aimm.errors import AimmError
 from skills.base import Skill, params_from_record
 from skills.context import SkillContext
-from skills.failures import Action, Category, SkillFailure
+from skills.failures import Action, Category, SkillFailure, cancelled
 from tasks.runlog import RunLog, last_log, read_log, resume_point
 from tasks.schema import Block, Step, Task
 
@@ -155,6 +155,7 @@ class Runner:
         self._step_t0 = 0.0
         self.log: RunLog | None = None
         self._current_skill: Skill | None = None
+        self._current_step_id: str | None = None
         self._waiting_operator = False
 
     # ------------------------------------------------------------------ public
@@ -212,6 +213,18 @@ class Runner:
             self.summary.stopped_at = a.step.id if a.step else None
             if a.status in ("stopped", "safety_stop"):
                 self._safe_stop()
+        except BaseException as e:
+            # operator input gone, a second Ctrl-C, a fault outside any skill: the arm is
+            # stopped and the log still says how and where the run ended (it stays resumable)
+            self._safe_stop()
+            f = (cancelled("aborted at once (second Ctrl-C)", skill=None)
+                 if isinstance(e, KeyboardInterrupt)
+                 else SkillFailure(Category.EXECUTION, "task.error", str(e) or type(e).__name__,
+                                   recovery="fix the cause, then resume the task"))
+            self.summary.status = "stopped" if isinstance(e, KeyboardInterrupt) else "aborted"
+            self.summary.failure = f.to_dict()
+            self.summary.stopped_at = self._current_step_id
+            raise
         finally:
             self._restore_signals(old)
             self.summary.duration_s = time.perf_counter() - t0
@@ -341,6 +354,7 @@ class Runner:
         stats = self.summary.steps[step.id]
         skill = self._skill(step)
         self._current_skill = skill
+        self._current_step_id = step.id
         self._step_t0 = time.monotonic()
         if self.dry_run:
             self._dry_step(step, skill, stats)

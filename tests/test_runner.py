@@ -293,3 +293,20 @@ def test_printed_summary_keeps_codes_and_one_line_problems(folder: Path) -> None
     buf = io.StringIO()
     print_summary(s, Console(file=buf, width=60, color_system=None))
     assert "at step '[odd] id': [arm.unreachable]" in buf.getvalue()
+
+
+def test_an_error_outside_any_skill_still_ends_the_log_and_stays_resumable(folder: Path) -> None:
+    """The operator input failing (script ran out, terminal gone) while a step waits for it:
+    the arm is stopped and run_end says aborted at that step, so --resume goes on from it."""
+    p = write_task(folder, PICK_PLACE.replace("ONFAIL", "call_operator"))
+    cell = fake_cell(part_present=False, operator=AnswerOperator([]))
+    with pytest.raises(RuntimeError, match="no scripted answer"):
+        run(folder, p, cell)
+    log = sorted((folder / "runs").glob("t-*.run.jsonl"))[-1]
+    end = read_log(log)[-1]
+    assert end["event"] == "run_end" and end["status"] == "aborted"
+    assert end["stopped_at"] == "pick" and end["failure"]["code"] == "task.error"
+    assert cell.arm.stops >= 1
+    cell.gripper.part_present = True
+    s, _, _ = run(folder, p, cell, resume=True)
+    assert s.status == "completed" and s.steps["home"].runs == 0 and s.steps["pick"].ok == 1
