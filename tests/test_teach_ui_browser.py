@@ -112,9 +112,20 @@ def test_click_five_points_save_and_execute_in_sim(tmp_path):
         n0 = len(cell.world.contact_log)
         res = FusedPath().run(ctx, params)
         assert len(res.outputs["moves"]) == 16  # clearance + 5 x (approach, point, retreat)
+        # every saved point lies on the workpiece's top face (base frame) within the laser's error
+        top_z = 0.745 + 0.025 - 0.75
+        heights = np.array([w.position[2] - top_z for w in params.points])
+        assert np.all(np.abs(heights) < 0.0015), heights
+        assert all(w.normal[2] > 0.99 for w in params.points)
         zone = transform_points(cell.world.T_world_base(), np.array([w.position for w in params.points]))
-        for c in cell.world.contact_log[n0:]:
+        new = cell.world.contact_log[n0:]
+        assert new, "the taught touching path must reach the surface"
+        for c in new:
             assert c.object == "workpiece"
             assert np.min(np.linalg.norm(zone - c.point, axis=1)) <= params.contact_tolerance
+        # a zero-radius tip touches where the measured point is at or below the true surface (a
+        # point measured 0.3 mm high stops 0.3 mm short, as it would on a real arm)
+        touched = {int(np.argmin(np.linalg.norm(zone - c.point, axis=1))) for c in new}
+        assert touched >= {k for k, h in enumerate(heights) if h <= 0.0}, (touched, heights)
     finally:
         cell.close()
