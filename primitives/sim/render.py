@@ -23,7 +23,9 @@ side-by-side benchmark and the same-seed equivalence test.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -137,12 +139,13 @@ def _cast_camera(scene: Scene, T_world_cam: np.ndarray, intr: CameraIntrinsics,
     return trace_grid(scene, Ts, cr.grid, 1.0 / intr.fx, ignore), cr
 
 
-def _lookup_rows(table_u8: np.ndarray, key: np.ndarray) -> np.ndarray:
-    """(H,W,3) uint8 image of rows ``table_u8[key]`` (one 32-bit gather per pixel)."""
+def _lookup_rows(table_u8: np.ndarray, key: np.ndarray, ws: SimpleNamespace) -> np.ndarray:
+    """(H,W,3) uint8 image of rows ``table_u8[key]`` (one 32-bit gather per pixel), in ``ws``."""
     packed = np.zeros((len(table_u8), 4), np.uint8)
     packed[:, :3] = table_u8
-    img = np.take(packed.view(np.uint32).reshape(-1), key)
-    return cv2.cvtColor(img.view(np.uint8).reshape(key.shape + (4,)), cv2.COLOR_BGRA2BGR)
+    img = np.take(packed.view(np.uint32).reshape(-1), key, out=ws.u32)
+    return cv2.cvtColor(img.view(np.uint8).reshape(key.shape + (4,)), cv2.COLOR_BGRA2BGR,
+                        dst=ws.bgr[0])
 
 
 def _shade(hits: GridHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: ColorModel,
@@ -158,7 +161,8 @@ def _shade(hits: GridHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: 
     g_tab = gain(hits.surf_normal)
     tab = np.clip(np.rint(hits.surf_color * g_tab[:, None]), 0, 255).astype(np.uint8)
     tab[0] = np.clip(np.rint(np.asarray(cm.background, dtype=np.float32)), 0, 255).astype(np.uint8)
-    u8 = _lookup_rows(tab, hits.key)
+    ws = _workspace(hits.key.shape)
+    u8 = _lookup_rows(tab, hits.key, ws)
     flat = u8.reshape(-1, 3)
     for p in hits.patches:  # curved (per-pixel normal) and textured (per-pixel colour) surfaces
         if p.normal is not None:
@@ -171,14 +175,14 @@ def _shade(hits: GridHits, T_world_cam: np.ndarray, intr: CameraIntrinsics, cm: 
     # 8-bit from here on, as the sensor's ADC output: optics blur, then integer-rounded gaussian
     # noise added with saturation
     if cm.blur_sigma > 0:
-        u8 = cv2.GaussianBlur(u8, (0, 0), cm.blur_sigma)
+        u8 = cv2.GaussianBlur(u8, (0, 0), cm.blur_sigma, dst=ws.bgr[1])
     if cm.noise_sigma > 0:
         flat = u8.reshape(intr.height, intr.width * 3)
-        noise = np.empty(flat.shape, np.int16)
+        noise = ws.n16
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
         cv2.randn(noise, 0.0, float(cm.noise_sigma))
-        u8 = cv2.add(flat, noise, dtype=cv2.CV_8U).reshape(intr.height, intr.width, 3)
-    return u8
+        return cv2.add(flat, noise, dtype=cv2.CV_8U).reshape(intr.height, intr.width, 3)
+    return u8.copy()  # the scratch image is reused by the next frame
 
 
 def render_color(scene: Scene, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
@@ -198,6 +202,24 @@ def _native_grid(intr: CameraIntrinsics, m: StructuredLightModel) -> int:
 
 
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_LOCAL = threading.local()
+
+
+def _workspace(shape: tuple[int, int]) -> SimpleNamespace:
+    """Per-thread scratch images of one size: the depth and colour models reuse them frame after
+    frame instead of allocating ~20 MB of temporaries (page faults cost as much as the maths)."""
+    cache = _LOCAL.__dict__.setdefault("ws", {})
+    ws = cache.get(shape)
+    if ws is None:
+        h, w = shape
+        if len(cache) > 4:
+            cache.clear()
+        ws = cache[shape] = SimpleNamespace(
+            f=[np.empty(shape, np.float32) for _ in range(5)], b=[np.empty(shape, bool) for _ in range(2)],
+            u8=np.empty(shape, np.uint8), cols=np.arange(w, dtype=np.float32)[None, :],
+            u32=np.empty(shape, np.uint32), bgr=[np.empty(shape + (3,), np.uint8) for _ in range(2)],
+            n16=np.empty((h, 3 * w), np.int16))
+    return ws
 
 
 def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx: float,
@@ -209,12 +231,19 @@ def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx
     """
     z = np.ascontiguousarray(z, dtype=np.float32)
     h, w = z.shape
+    ws = _workspace((h, w))
+    f0, f1, f2, f3, f4 = ws.f
+    valid, tmp = ws.b
     cosi = np.asarray(cosi)
     with np.errstate(invalid="ignore"):
-        valid = (z >= m.z_min) & (z <= m.z_max) & (np.asarray(refl) >= m.min_reflectivity)
+        np.greater_equal(z, m.z_min, out=valid)
+        valid &= np.less_equal(z, m.z_max, out=tmp)
+        valid &= np.greater_equal(refl, m.min_reflectivity, out=tmp)
     # grazing incidence: the projected dots smear and the correlation fails; 50 % at grazing_deg,
     # ramping over +-5 deg (random draws only where the ramp applies)
-    steep = np.flatnonzero(valid & (cosi < np.cos(np.radians(m.grazing_deg - 5.0))))
+    np.less(cosi, np.cos(np.radians(m.grazing_deg - 5.0)), out=tmp)
+    tmp &= valid
+    steep = np.flatnonzero(tmp)
     if steep.size:
         ang = np.degrees(np.arccos(np.clip(cosi.reshape(-1)[steep], 0.0, 1.0)))
         p_hole = np.clip((ang - (m.grazing_deg - 5.0)) / 10.0, 0.0, 1.0)
@@ -223,51 +252,58 @@ def structured_light_depth(z: np.ndarray, refl: np.ndarray, cosi: np.ndarray, fx
     if m.projector_shadow:
         # projector at +x of the camera: projector column u_p = u - fx b / z. A pixel is shadowed
         # when some pixel to its right (a nearer surface) lands at or left of it in the projector.
+        up = f0
         with np.errstate(divide="ignore"):
-            up = np.float32(-fx * m.baseline) / z  # z = inf -> u (never shadows anything)
-        up += np.arange(w, dtype=np.float32)[None, :]
-        rmin = np.minimum.accumulate(up[:, :0:-1], axis=1)[:, ::-1]  # min over columns > u
-        valid[:, :-1] &= up[:, :-1] <= rmin
+            np.divide(np.float32(-fx * m.baseline), z, out=up)  # z = inf -> u (never shadows)
+        up += ws.cols
+        # f1[:, j] = min over columns >= j (j >= 1), accumulated right to left
+        np.minimum.accumulate(up[:, :0:-1], axis=1, out=f1[:, :0:-1])
+        valid[:, :-1] &= np.less_equal(up[:, :-1], f1[:, 1:], out=tmp[:, :-1])
     # mixed (flying) pixels: the correlation window straddles an edge and returns a depth between.
     # The largest jump to a valid 4-neighbour is max(dilate - z, z - erode) over the valid depths.
-    zz = z.copy()
+    zz = f0
+    e = np.empty(0, np.intp)
     if m.mixed_fraction > 0:
-        inval = ~valid
-        zhi = z.copy()
-        zhi[inval] = -np.inf
-        zlo = z.copy()
-        zlo[inval] = np.inf
+        inval = np.logical_not(valid, out=tmp)
+        np.copyto(f1, z)
+        np.copyto(f1, -np.inf, where=inval)
+        np.copyto(f2, z)
+        np.copyto(f2, np.inf, where=inval)
         with np.errstate(invalid="ignore"):  # inf - inf on misses: nan, never an edge
-            up_j = cv2.dilate(zhi, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+            up_j = cv2.dilate(f1, _CROSS, dst=f3, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
             up_j -= z
-            dn_j = cv2.erode(zlo, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            dn_j = cv2.erode(f2, _CROSS, dst=f4, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
             np.subtract(z, dn_j, out=dn_j)
-            best_a = np.maximum(up_j, dn_j)
-            thr = zz * np.float32(0.02)
+            best_a = np.maximum(up_j, dn_j, out=f1)
+            thr = np.multiply(z, np.float32(0.02), out=f2)
             thr += np.float32(m.edge_jump)
-            edge = best_a > thr
+            edge = np.greater(best_a, thr, out=tmp)
         edge &= valid
         e = np.flatnonzero(edge)
-        if e.size:
-            pick = rng.random(e.size) < m.mixed_fraction
-            e = e[pick]
-            alpha = rng.random(e.size).astype(np.float32)
-            a_up, a_dn = up_j.reshape(-1)[e], dn_j.reshape(-1)[e]
-            best_d = np.where(a_up >= a_dn, a_up, -a_dn)
-            zz.reshape(-1)[e] += alpha * best_d
+    np.copyto(zz, z)
+    if e.size:
+        pick = rng.random(e.size) < m.mixed_fraction
+        e = e[pick]
+        alpha = rng.random(e.size).astype(np.float32)
+        a_up, a_dn = f3.reshape(-1)[e], f4.reshape(-1)[e]
+        best_d = np.where(a_up >= a_dn, a_up, -a_dn)
+        zz.reshape(-1)[e] += alpha * best_d
     # disparity noise and quantisation, in the IR camera's native pixels
     fb = np.float32(m.focal * m.baseline)
     q = np.float32(1.0 / m.subpixel)
     with np.errstate(divide="ignore", invalid="ignore"):
-        d = np.divide(fb, zz)
+        d = np.divide(fb, zz, out=zz)
         if m.k_sigma > 0:
-            d += gaussian_noise(rng, z.shape, m.k_sigma * fb)
+            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))  # as gaussian_noise(), in place
+            d += cv2.randn(f1, 0.0, float(m.k_sigma * fb))
         d *= q
         np.rint(d, out=d)
         zq = np.divide(fb * q, d, out=d)  # negative / zero disparity -> out of range below
-    ok = cv2.inRange(zq, m.z_min, m.z_max)
-    ok &= valid.view(np.uint8) * np.uint8(255)
+    ok = cv2.inRange(zq, m.z_min, m.z_max, dst=ws.u8)
+    np.bitwise_and(ok, valid.view(np.uint8), out=ok)
     return cv2.copyTo(zq, ok)
+
+
 def misregistration_homography(K: np.ndarray, m: StructuredLightModel, scale: float) -> np.ndarray:
     """Pixel map of the fixed depth-to-colour registration error: a small rotation of the IR
     camera that shifts the image by ``misregistration_px`` native pixels (a fixed extrinsic
