@@ -7,8 +7,9 @@ its own mapping (with FILE:LINE locations for errors) and a ``BuildContext`` car
 path, the seed, the SimWorld (sim backends), the operator input, and — for sensors — the
 device's mount (true pose for the sim, believed pose for the software).
 
-The file is validated completely (``aimm.cell.parse_cell``) before any device is built; a
-device that fails to build closes everything built so far.
+The file is validated completely (``aimm.cell.parse_cell``, then the world, then each device's
+own fields) and every problem is reported in one ``InputFileError``; a device that fails to build
+closes everything built so far.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from aimm.cell import CellSpec, DeviceSpec, parse_cell
-from aimm.errors import AimmError, DeviceError, InputFileError
+from aimm.errors import AimmError, DeviceError, InputFileError, Problem
 from aimm.geometry.transforms import invert
 from primitives import backends
 from primitives.interfaces import (Arm, Camera, Device, Gripper, LaserScanner3D, MobilePlatform,
@@ -201,6 +202,26 @@ def _plain(v: Any) -> Any:
 _ORDER = {"platform": 0, "arm": 1, "gripper": 2}
 
 
+def _sorted(problems: list[Problem]) -> list[Problem]:
+    return sorted(dict.fromkeys(problems), key=lambda p: (p.line or 0, p.col or 0))
+
+
+def _world_problems(path: Path, seed: int | None) -> list[Problem]:
+    """Problems of the ``world:`` section alone (used when the rest of the file is broken)."""
+    from aimm.yamlio import load_yaml
+    from primitives.sim.world import SimWorld
+
+    try:
+        data = load_yaml(path)
+        if isinstance(data, dict) and isinstance(data.get("world"), dict):
+            SimWorld.from_config(data["world"], path, seed)
+    except InputFileError as e:
+        return list(e.problems)
+    except Exception:  # noqa: BLE001 - best effort: the structural problems are reported anyway
+        return []
+    return []
+
+
 def load_cell(path: str | Path | None = None, *, seed: int | None = None,
               operator: OperatorInput | None = None) -> Cell:
     """Validate and build a cell. ``path=None`` loads the default simulated cell.
@@ -209,13 +230,24 @@ def load_cell(path: str | Path | None = None, *, seed: int | None = None,
     is reported at once (InputFileError, FILE:LINE:COL) before any device is built.
     """
     path = Path(path) if path is not None else default_cell_path()
-    spec = parse_cell(path)
+    problems: list[Problem] = []  # every problem of the file, reported together
+    try:
+        spec = parse_cell(path)
+    except InputFileError as e:
+        # the structure is wrong; still check the world so one pass shows all that is wrong
+        problems = list(e.problems)
+        if not any("YAML syntax" in p.message or p.line is None for p in problems):
+            problems += _world_problems(path, seed)
+        raise InputFileError(_sorted(problems)) from None
     seed = spec.seed if seed is None else seed
     world = None
     if spec.world is not None:
         from primitives.sim.world import SimWorld
 
-        world = SimWorld.from_config(spec.world, path, seed)
+        try:
+            world = SimWorld.from_config(spec.world, path, seed)
+        except InputFileError as e:
+            problems += e.problems
     elif any(d.backend == "sim" for d in spec.devices.values()):
         bad = next(d for d in spec.devices.values() if d.backend == "sim")
         raise InputFileError.at(path, f"devices.{bad.name}: sim backends need a world: section",
@@ -225,20 +257,32 @@ def load_cell(path: str | Path | None = None, *, seed: int | None = None,
     order = sorted(spec.devices.values(), key=lambda d: _ORDER.get(d.kind, 9))
     try:
         for d in order:
+            if world is None and d.backend == "sim" and problems:
+                continue  # the world is broken: sim devices would only repeat it
             factory = backends.resolve(d.kind, d.backend)
-            dev = factory(d.config, replace(ctx, device=d, devices=devices))
+            try:
+                dev = factory(d.config, replace(ctx, device=d, devices=devices))
+            except InputFileError as e:
+                problems += e.problems  # and go on: the next device's problems too
+                continue
             if getattr(dev, "name", None) in (None, "device"):
                 try:
                     dev.name = d.name
                 except AttributeError:
                     pass
             devices[d.name] = dev
+        if problems:
+            raise InputFileError(_sorted(problems))
     except BaseException as e:
         for dev in reversed(list(devices.values())):
             try:
                 dev.close()
             except Exception:  # noqa: BLE001
                 pass
+        if problems and not isinstance(e, (InputFileError, KeyboardInterrupt)):
+            # a device failing because one before it was misconfigured: the file's problems
+            # are the news, not the knock-on error
+            raise InputFileError(_sorted(problems)) from e
         if isinstance(e, (AimmError, KeyboardInterrupt)):
             raise
         if isinstance(e, (ImportError, KeyError)):

@@ -104,6 +104,9 @@ def test_every_problem_reported_with_location(tmp_path):
     assert "devices.cam.pose: required" in text
     assert "'teleporter' is not one of" in text
     assert "'nowhere' is not base, world or a frame" in text
+    # and the world's problems in the same pass (the station pose has 5 numbers, 'blob')
+    assert f"{p}:3:" in text and "expected a list of 6 numbers" in text
+    assert "'blob' is not one of" in text
 
 
 def test_world_problems_have_locations(tmp_path):
@@ -207,3 +210,16 @@ def test_demo_cell_work_poses_are_reachable():
         arm.move_linear(Tbw @ at)
         arm.move_linear(Tbw @ above)
     assert len(arm.motion_log) == 4 * len(poses)
+
+
+def test_problems_of_several_devices_in_one_pass(tmp_path):
+    """A file with three bad devices gets three problems at once, not one per attempt."""
+    p = _write(tmp_path, MINIMAL.replace("tcp: [0, 0, 0.15, 0, 0, 0]", "repeatability: lots")
+               .replace("{kind: gripper, backend: sim}", "{kind: gripper, backend: sim, "
+                        "tolerance: wide}")
+               + "  platform: {kind: platform, backend: sim, sigma_xy: -1}\n")
+    with pytest.raises(InputFileError) as ei:
+        load_cell(p)
+    got = [(pr.line, pr.message.split(":")[0]) for pr in ei.value.problems]
+    assert got == [(8, "devices.arm.repeatability"), (9, "devices.gripper.tolerance"),
+                   (10, "devices.platform.sigma_xy")]
