@@ -105,7 +105,10 @@ class FusedScan:
     def sample(self, u: float, v: float) -> PixelSample:
         """The pixel under image coordinates (u, v) (pixel centres at integers)."""
         H, W = self.shape
-        iu, iv = int(round(float(u))), int(round(float(v)))
+        u, v = float(u), float(v)
+        if not (np.isfinite(u) and np.isfinite(v)):
+            raise AimmError(f"pixel ({u}, {v}) is not a finite image position")
+        iu, iv = int(round(u)), int(round(v))
         if not (0 <= iu < W and 0 <= iv < H):
             raise AimmError(f"pixel ({u:.0f}, {v:.0f}) is outside the {W}x{H} image")
         st = PixelStatus(int(self.status[iv, iu]))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import http.client
 import json
 import sys
 import urllib.error
@@ -85,8 +86,17 @@ def test_api_pick_save_and_refusals(fused):
         dark = np.argwhere(fused.status == PixelStatus.DARK_SURFACE)[0]
         r = json.loads(_get(srv.url + f"api/pick?u={dark[1]}&v={dark[0]}")[2])
         assert not r["ok"] and r["status"] == "dark_surface" and "suggestion" in r
-        with pytest.raises(urllib.error.HTTPError):
-            _get(srv.url + "api/pick?u=abc&v=1")
+        for q in ("u=abc&v=1", "u=inf&v=1", "u=nan&v=1", "u=1e999&v=1"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                _get(srv.url + "api/pick?" + q)
+            assert e.value.code == 400
+        # DNS rebinding: another site's name pointed at 127.0.0.1 gets no token
+        host, port = srv.url.split("/")[2].split(":")
+        conn = http.client.HTTPConnection(host, int(port), timeout=5)
+        conn.request("GET", "/api/session", headers={"Host": f"evil.example:{port}"})
+        r = conn.getresponse()
+        assert r.status == 421 and srv.token.encode() not in r.read()
+        conn.close()
 
         body = {"points": clicks, "approach_offset": 0.04, "standoff": 0.0, "mode": "points"}
         assert _post(srv.url + "api/save", body, None)[0] == 403  # no token: refused

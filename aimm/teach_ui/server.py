@@ -2,8 +2,9 @@
 
 Why stdlib ``http.server`` and a static page: the page is one image, a few buttons and a table;
 a framework would add install weight and attack surface for nothing. The server binds loopback
-only, and every POST must carry the per-session token embedded in the page, so another web site
-open in the operator's browser cannot save paths through it.
+only, answers only to a loopback Host header (no DNS rebinding), and every POST must carry the
+per-session token embedded in the page, so another web site open in the operator's browser cannot
+save paths through it.
 
 The server does not know the taught store: ``on_save(record, name, overwrite)`` is given by the
 caller (``aimm teach-ui`` writes through the taught store; the ``fused_path`` skill's teach returns
@@ -162,7 +163,18 @@ def _make_handler(app: TeachServer):
         def _json(self, code: int, obj: Any) -> None:
             self._send(code, json.dumps(obj).encode(), "application/json")
 
+        def _host_ok(self) -> bool:
+            """Refuse a Host other than loopback: a page of another site that re-points its own
+            domain name at 127.0.0.1 (DNS rebinding) must not read the session token."""
+            port = self.server.server_address[1]
+            if self.headers.get("Host", "") in {f"{h}:{port}" for h in ("127.0.0.1", "localhost")}:
+                return True
+            self._json(421, {"error": "the teaching page answers only to http://127.0.0.1:PORT/"})
+            return False
+
         def do_GET(self) -> None:  # noqa: N802 - http.server API
+            if not self._host_ok():
+                return
             url = urlparse(self.path)
             if url.path in STATIC:
                 fname, ctype = STATIC[url.path]
@@ -189,6 +201,8 @@ def _make_handler(app: TeachServer):
             return self._json(404, {"error": f"no such page {url.path}"})
 
         def do_POST(self) -> None:  # noqa: N802
+            if not self._host_ok():
+                return
             url = urlparse(self.path)
             if url.path != "/api/save":
                 return self._json(404, {"error": f"no such endpoint {url.path}"})
