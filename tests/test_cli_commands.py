@@ -169,3 +169,18 @@ def test_resume_with_nothing_to_resume_fails_before_building_the_cell(tmp_path: 
     assert rc == 1 and cap.out == ""  # not 'running ...', and the (missing) cell never read
     assert cap.err.strip() == (f"aimm: error: no previous run of 't' in {tmp_path / 'none'} "
                                "to resume")
+
+
+def test_taught_schema_accepts_every_shipped_record_and_each_loads_for_its_skill(capsys) -> None:
+    from skills import registry
+    from skills.base import params_from_record
+
+    assert main(["schema", "taught"]) == 0
+    v = jsonschema.Draft202012Validator(json.loads(capsys.readouterr().out))
+    store = TaughtStore(ROOT / "taught")
+    assert len(store.names()) >= 5
+    for name in store.names():
+        rec = store.load(name)
+        assert not list(v.iter_errors(yaml.safe_load(rec.path.read_text()))), name
+        params_from_record(registry.get(rec.skill), rec)  # valid for the installed skill
+    assert list(v.iter_errors({"skill": "pick", "params": {}}))  # schema_version is required
