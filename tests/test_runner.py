@@ -310,3 +310,49 @@ def test_an_error_outside_any_skill_still_ends_the_log_and_stays_resumable(folde
     cell.gripper.part_present = True
     s, _, _ = run(folder, p, cell, resume=True)
     assert s.status == "completed" and s.steps["home"].runs == 0 and s.steps["pick"].ok == 1
+
+
+class _Slow(Skill):
+    """Reports progress as a long skill does; 'takes' 3 s by moving the runner's clock."""
+
+    name = "test_slow"
+    clock: list[float] = [0.0]
+
+    def execute(self, ctx, params) -> SkillResult:
+        for k in range(1, 5):
+            _Slow.clock[0] += 0.75
+            ctx.progress(k / 4, f"part {k}")
+        return SkillResult()
+
+
+def test_progress_is_shown_for_long_steps_only(folder: Path, monkeypatch) -> None:
+    import io
+
+    import tasks.runner as runner_mod
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    _Slow.clock[0] = 0.0
+    monkeypatch.setattr(runner_mod.time, "monotonic", lambda: _Slow.clock[0])
+    registry.register(_Slow)
+    try:
+        p = write_task(folder, "steps:\n  - {skill: test_slow}\n")
+
+        def out_of(stream: io.StringIO) -> str:
+            task = load_task(p)
+            ctx = SkillContext(fake_cell(), taught=TaughtStore(folder / "taught"))
+            Runner(task, ctx, log_dir=folder / "runs", out=stream).run()
+            return stream.getvalue()
+
+        piped = out_of(io.StringIO())
+        # a pipe/log gets a line once the step has run 2 s, not a bar (and no 100 % line)
+        lines = [ln for ln in piped.splitlines() if "…" in ln]
+        assert lines == ["    …  75% part 3"]
+        tty = out_of(Tty())
+        assert "\r" in tty and "█" in tty and "part 1" in tty and " 25%" in tty
+        monkeypatch.setattr(runner_mod.time, "monotonic", lambda: 0.0)  # a quick step: none
+        assert "…" not in out_of(io.StringIO())
+    finally:
+        registry.unregister("test_slow")
