@@ -28,7 +28,7 @@ import numpy as np
 
 from aimm.errors import AimmError, InputFileError
 from aimm.geometry.camera import CameraIntrinsics
-from aimm.geometry.transforms import invert, transform_points
+from aimm.geometry.transforms import transform_points
 from primitives.interfaces import LaserScan
 
 
@@ -634,8 +634,3 @@ def _mesh(scan, valid, P_l, P_c, N_c, T_camera_laser, intr, W, H, grey, dark_thr
     pts[bad] = np.nan
     depth = np.where(surf & ~bad, depth, np.inf)
     return pts.reshape(H, W, 3), nrm.reshape(H, W, 3), status.reshape(H, W), depth, uv
-
-
-def T_base_camera_from(T_base_laser: np.ndarray, T_camera_laser: np.ndarray) -> np.ndarray:
-    """Camera pose in the base from the robot-laser calibration and the laser-camera extrinsics."""
-    return np.asarray(T_base_laser) @ invert(np.asarray(T_camera_laser))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from aimm.geometry.planes import Plane, fit_plane, plane_rms, ransac_plane
 from aimm.geometry.transforms import make_T, rot_x, rot_z, transform_points
@@ -52,3 +53,5 @@ def test_transformed_plane_matches_transformed_points_and_from_pose():
     assert bp.oriented_towards().distance(np.zeros(3))[0] > 0  # origin on the normal's side
     v = bp.as_vector()
     assert abs(v @ np.append(board[:3, 3], 1.0)) < 1e-12
+    pn = Plane.from_point_normal([0.0, 0.0, 1.2], board[:3, 2] * 3.0)  # normal need not be unit
+    assert np.allclose(pn.normal, bp.normal) and pn.d == pytest.approx(bp.d)
