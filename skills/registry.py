@@ -40,14 +40,6 @@ class UnknownSkillError(AimmError):
         super().__init__(f"unknown skill '{name}'{hint} (known: {', '.join(known) or 'none'})")
 
 
-def _load_object(target: str) -> Any:
-    module, _, attr = target.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split(".") if attr else ():
-        obj = getattr(obj, part)
-    return obj
-
-
 def _add(cls: Any, source: str) -> None:
     if not (inspect.isclass(cls) and issubclass(cls, Skill) and cls is not Skill and cls.name):
         _errors[source] = f"{source} is not a Skill subclass with a name"

@@ -31,16 +31,6 @@ from tasks.runlog import RunLog, last_log, read_log, resume_point
 from tasks.schema import Block, Step, Task
 
 
-class TaskStopped(AimmError):
-    """Stopped on request or by a safety stop; resumable."""
-
-    exit_code = 130
-
-
-class TaskAborted(AimmError):
-    exit_code = 3
-
-
 @dataclass
 class StepStats:
     id: str
