@@ -120,13 +120,15 @@ def agreement(scene, T_cam, intr, model) -> dict:
     b = render_reference(scene, T_cam, intr, model, np.random.default_rng(7))
     both = (a.depth > 0) & (b.depth > 0)
     dd = np.abs(a.depth.astype(int) - b.depth.astype(int))
-    fin = np.isfinite(b.true_depth)
+    same = np.isfinite(b.true_depth) & (a.labels == b.labels)
     return {"labels_equal_fraction": round(float((a.labels == b.labels).mean()), 6),
+            "labels_differing_pixels": int((a.labels != b.labels).sum()),
             "depth_equal_fraction": round(float((dd == 0).mean()), 6),
             "depth_within_1mm_fraction": round(float((dd <= 1).mean()), 6),
             "depth_valid_fraction": [round(float((a.depth > 0).mean()), 4), round(float((b.depth > 0).mean()), 4)],
             "depth_valid_both_fraction": round(float(both.mean()), 4),
-            "true_depth_max_diff_m": float(np.abs(a.true_depth[fin] - b.true_depth[fin]).max()),
+            # where both see the same surface (the reference casts curved surfaces in float32)
+            "true_depth_max_diff_m": float(np.abs(a.true_depth[same] - b.true_depth[same]).max()),
             "color_max_abs_diff": int(np.abs(a.color.astype(int) - b.color.astype(int)).max()),
             "color_diff_fraction": round(float((a.color != b.color).mean()), 6)}
 
