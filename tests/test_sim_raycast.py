@@ -161,3 +161,21 @@ def test_grid_hits_soa_view_and_camera_frame():
     assert np.allclose(r.true_depth.reshape(-1)[hit], P[:, 2], atol=1e-6)
     Tinv = invert(T)
     assert Tinv.shape == (4, 4)
+
+
+@pytest.mark.parametrize("size", [(101, 77), (333, 250)])
+def test_grid_caster_on_image_sizes_not_multiple_of_the_tile(size):
+    intr = CameraIntrinsics.from_fov(*size, np.radians(70.0), D=np.array([-0.2, 0.05, 0.001, 0.0, 0.0]))
+    for seed, inside in ((1, False), (3, True)):
+        s, T = mixed_scene(np.random.default_rng(seed), inside)
+        hits, _ = _cast_camera(s, T, intr)
+        ref = cast_naive(s, T[:3, 3], camera_rays(intr) @ T[:3, :3].T)
+        assert (hits.obj != ref.obj_index).mean() < 2e-4
+
+
+def test_empty_scene_renders_background_and_no_depth():
+    intr = CameraIntrinsics.from_fov(64, 48, 1.0)
+    r = render(Scene(), np.eye(4), intr, StructuredLightModel(), np.random.default_rng(0))
+    assert (r.depth == 0).all() and (r.labels == -1).all() and np.isinf(r.true_depth).all()
+    assert abs(float(r.color.mean()) - 45.0) < 1.0  # ColorModel.background + noise
+    assert np.isnan(r.hits.uv).all() and (r.hits.cos_incidence == 0).all()
