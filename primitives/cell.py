@@ -222,6 +222,21 @@ def _world_problems(path: Path, seed: int | None) -> list[Problem]:
     return []
 
 
+def cell_file_problems(path: str | Path) -> list[Problem]:
+    """Problems of a cell file found without building devices: structure and world (for
+    ``aimm validate`` of a task that names its cell)."""
+    path = Path(path)
+    try:
+        spec = parse_cell(path)
+    except InputFileError as e:
+        if any("YAML syntax" in p.message or p.line is None for p in e.problems):
+            return list(e.problems)
+        return _sorted([*e.problems, *_world_problems(path, None)])
+    if spec.world is None:
+        return []
+    return _world_problems(path, spec.seed)
+
+
 def load_cell(path: str | Path | None = None, *, seed: int | None = None,
               operator: OperatorInput | None = None) -> Cell:
     """Validate and build a cell. ``path=None`` loads the default simulated cell.

@@ -264,6 +264,7 @@ class _Checker:
             names = self.store.names()
             close = difflib.get_close_matches(use, names, n=1)
             msg = (f"missing taught instance '{use}' in {self.store.folder}"
+                   + ("" if self.store.folder.is_dir() else " (no such folder)")
                    + (f" — did you mean '{close[0]}'?" if close else "")
                    + f" (teach it with: aimm teach SKILL --as {use})")
             del e
@@ -365,13 +366,21 @@ def load_task(path: str | Path, *, taught_dir: str | Path | None = None, registr
         if ref not in chk.ids:
             chk.add(container, key, f"no step with id '{ref}' (ids: {', '.join(chk.ids)})",
                     value=True)
+    cell = data.get("cell")
+    if isinstance(cell, str) and cell:
+        cell_path = Path(cell) if Path(cell).is_absolute() else (path.parent / cell).resolve()
+        if not cell_path.is_file():
+            chk.add(data, "cell", f"cell file {cell_path} not found", value=True)
+        else:
+            from primitives.cell import cell_file_problems
+
+            chk.problems += cell_file_problems(cell_path)
     if chk.problems:
         # a bad taught file used by several steps is one problem in that file
         chk.problems = list(dict.fromkeys(chk.problems))
         chk.problems.sort(key=lambda p: (p.file != str(path), p.file, p.line or 0, p.col or 0))
         raise InputFileError(chk.problems)
     name = data.get("task") if isinstance(data.get("task"), str) else path.stem
-    cell = data.get("cell")
     if isinstance(cell, str) and not Path(cell).is_absolute():
         cell = str((path.parent / cell).resolve())
     return Task(name=name, path=path, steps=steps, description=str(data.get("description") or ""),

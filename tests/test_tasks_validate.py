@@ -169,3 +169,24 @@ def test_a_taught_record_or_cell_given_as_task_gets_one_clear_line(folder: Path)
     with pytest.raises(InputFileError) as e:  # a typo still gets its did-you-mean
         load_task(typo)
     assert any("did you mean 'steps'" in q.message for q in e.value.problems)
+
+
+def test_the_cell_a_task_names_is_checked_too(folder: Path) -> None:
+    t = folder / "celled.yaml"
+    t.write_text("taught: taught\ncell: cells/mine.yaml\nsteps:\n  - {skill: move_to, use: home}\n")
+    with pytest.raises(InputFileError) as e:
+        load_task(t)
+    (q,) = e.value.problems
+    assert (q.file, q.line, q.col) == (str(t), 2, 7) and "not found" in q.message
+    (folder / "cells").mkdir()
+    (folder / "cells" / "mine.yaml").write_text(
+        "name: m\nsede: 1\nworld:\n  stations: {a: {pose: [0, 0, 0.75, 0, 0]}}\n"
+        "devices:\n  arm: {kind: arm, backend: sim}\n")
+    with pytest.raises(InputFileError) as e:
+        load_task(t)
+    got = [(q.file.endswith("mine.yaml"), q.line) for q in e.value.problems]
+    assert got == [(True, 2), (True, 4)]  # unknown key and the 5-number station pose
+    (folder / "cells" / "mine.yaml").write_text(
+        "name: m\nworld:\n  stations: {a: {pose: [0, 0, 0.75, 0, 0, 0]}}\n"
+        "devices:\n  arm: {kind: arm, backend: sim}\n")
+    assert load_task(t).cell == str(folder / "cells" / "mine.yaml")
