@@ -174,3 +174,15 @@ def test_fuzz_mutated_frames(header, payload, pos, junk) -> None:
             assert img.dtype == np.uint8
         except messages.BadArgument:
             pass
+
+
+@pytest.mark.parametrize("d, why", [
+    ({"K": [1]}, "missing field 'width'"),
+    ({"width": 4, "height": 4, "K": [1, 0, 2]}, "K must be 9"),
+    ({"width": 4, "height": 4, "K": [1, 0, 2, 0, 1, 2, 0, 0, 1], "D": [0.1]}, "D must be"),
+    ({"width": 4, "height": 4, "K": [1, 0, 2, 0, 1, 2, 0, 0, 1], "distortion_model": "fisheye"}, "not supported"),
+    ("K", "must be an object"),
+])
+def test_bad_intrinsics_are_bad_arguments_that_say_why(d, why) -> None:
+    with pytest.raises(messages.BadArgument, match=why):
+        messages.intrinsics_from_dict(d)

@@ -326,7 +326,9 @@ def intrinsics_from_dict(d: Any) -> Any:
         w, h = d["width"], d["height"]
         K = np.asarray(d["K"], dtype=float)
         D = np.asarray(d.get("D", [0.0] * 5), dtype=float)
-    except (KeyError, TypeError, ValueError) as e:
+    except KeyError as e:
+        raise BadArgument(f"intrinsics: missing field {e}") from None
+    except (TypeError, ValueError) as e:
         raise BadArgument(f"intrinsics: {e}") from None
     if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
         raise BadArgument("intrinsics.width/height must be positive integers")
