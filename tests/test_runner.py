@@ -229,14 +229,21 @@ def test_resume_refuses_changed_task(folder: Path) -> None:
 
 def test_pause_and_resume_via_control_file(folder: Path) -> None:
     p = write_task(folder, "steps:\n  - {skill: move_to, use: home}\n"
-                           "  - {skill: wait, with: {seconds: 0.3}}\n"
+                           "  - {skill: wait, with: {seconds: 0.4}}\n"
                            "  - {skill: move_to, use: home, id: again}\n")
     ctrl = folder / "runs" / "t.control"
 
     def drive() -> None:
         import time
 
-        time.sleep(0.1)
+        # pause once the wait step is running (not at a fixed time: a loaded machine may not
+        # have started the run yet, and the runner clears a control file left from before)
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end:
+            logs = list((folder / "runs").glob("t-*.run.jsonl"))
+            if logs and '"skill":"wait"' in logs[0].read_text():
+                break
+            time.sleep(0.01)
         ctrl.write_text("pause\n")
         time.sleep(0.5)
         ctrl.write_text("resume\n")
@@ -244,12 +251,20 @@ def test_pause_and_resume_via_control_file(folder: Path) -> None:
 
     th = threading.Thread(target=drive)
     th.start()
-    s, _, _ = run(folder, p)
+    s, _, r = run(folder, p)
     th.join()
     ev = [e["event"] for e in events(s)]
     assert s.status == "completed"
     assert "pause" in ev and "resume" in ev and ev.index("pause") < ev.index("resume")
-    assert s.duration_s >= 0.6
+    log = events(s)
+    t_pause = next(e["t"] for e in log if e["event"] == "pause")
+    t_resume = next(e["t"] for e in log if e["event"] == "resume")
+    assert t_resume - t_pause >= 0.4 and s.duration_s >= t_resume
+    # paused inside the wait step: its lifecycle went executing -> paused -> executing
+    wait = next(k for c, k in r._skills.items() if c.name == "wait")
+    h = wait.lifecycle.history
+    i = h.index("paused")
+    assert h[i - 1:i + 3] == ["executing", "paused", "executing", "succeeded"]
 
 
 def test_summary_json_has_production_figures(folder: Path) -> None:
