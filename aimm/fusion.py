@@ -163,6 +163,9 @@ class FusedScan:
     def load(cls, path: str | Path) -> "FusedScan":
         path = Path(path)
         try:
+            with open(path, "rb") as f:
+                if f.read(4) != b"PK\x03\x04":  # else numpy guesses "pickled data"
+                    raise InputFileError.at(path, "not a fused-scan .npz (not a zip archive)")
             z = np.load(path, allow_pickle=False)
             W, H = (int(x) for x in z["size"])
             meta = json.loads(str(z["meta"]))
@@ -195,11 +198,13 @@ class FusedScan:
         elif frame != "laser":
             raise AimmError(f"unknown PLY frame '{frame}' (laser or base)")
         rgb = self.cloud_colors[:, ::-1]
-        return write_ply(path, P, colors_rgb=rgb, normals=np.nan_to_num(N), binary=binary)
+        return write_ply(path, P, colors_rgb=rgb, normals=np.nan_to_num(N), binary=binary,
+                         comment=f"aimm fused scan, {frame} frame, metres")
 
 
 def write_ply(path: str | Path, points: np.ndarray, colors_rgb: np.ndarray | None = None,
-              normals: np.ndarray | None = None, binary: bool = True) -> Path:
+              normals: np.ndarray | None = None, binary: bool = True,
+              comment: str = "aimm fused scan, laser frame, metres") -> Path:
     """Write a PLY point cloud through the project's one PLY writer (aimm.pointcloud)."""
     from aimm.pointcloud import PointCloud
     from aimm.pointcloud import write_ply as _write
@@ -207,7 +212,7 @@ def write_ply(path: str | Path, points: np.ndarray, colors_rgb: np.ndarray | Non
     P = np.asarray(points, dtype=float).reshape(-1, 3)
     _write(path, PointCloud(P, colors=None if colors_rgb is None else np.asarray(colors_rgb, np.uint8),
                             normals=None if normals is None else np.asarray(normals, float)),
-           binary=binary, comment="aimm fused scan (laser frame unless noted)")
+           binary=binary, comment=comment)
     return Path(path)
 
 

@@ -13,6 +13,8 @@ import fusion_synth as fs  # noqa: E402
 
 from aimm.errors import AimmError, InputFileError  # noqa: E402
 from aimm.fusion import FusedScan, PixelStatus, beam_directions, fuse  # noqa: E402
+from aimm.geometry.transforms import transform_points  # noqa: E402
+from aimm.pointcloud import read_ply  # noqa: E402
 from primitives.interfaces import LaserScan  # noqa: E402
 
 
@@ -142,12 +144,28 @@ def test_save_load_and_ply(case, tmp_path):
     head = raw[: raw.index(b"end_header\n") + len(b"end_header\n")].decode()
     assert f"element vertex {len(f.cloud_points)}" in head and "property uchar red" in head
     ply_a = f.write_ply(tmp_path / "cloud_a.ply", binary=False)
-    lines = ply_a.read_text().splitlines()
-    first = lines[lines.index("end_header") + 1].split()
-    assert len(first) >= 6
+    assert "format ascii" in ply_a.read_text()[:200]
+    for path, tol in ((ply, 0.0), (ply_a, 1e-6)):  # read back: same points, colours (RGB), normals
+        back = read_ply(path)
+        assert np.allclose(back.points, f.cloud_points, atol=tol, rtol=0)
+        assert np.array_equal(back.colors, f.cloud_colors[:, ::-1])
+        assert np.allclose(back.normals, np.nan_to_num(f.cloud_normals), atol=1e-6)
+    assert f.T_base_camera is None
+    with pytest.raises(AimmError, match="T_base_camera"):
+        f.write_ply(tmp_path / "cloud_base.ply", frame="base")
+    f.T_base_camera = np.array([[0, -1, 0, 0.5], [1, 0, 0, 0.1], [0, 0, 1, 0.2], [0, 0, 0, 1.0]])
+    try:
+        base = read_ply(f.write_ply(tmp_path / "cloud_base.ply", frame="base"))
+        T = f.T_base_camera @ f.T_camera_laser
+    finally:
+        f.T_base_camera = None
+    assert np.allclose(base.points, transform_points(T, f.cloud_points), atol=1e-9)
+    assert "base frame" in (tmp_path / "cloud_base.ply").read_bytes()[:300].decode("ascii", "replace")
+    with pytest.raises(AimmError, match="unknown PLY frame"):
+        f.write_ply(tmp_path / "x.ply", frame="tool")
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(InputFileError):
+    with pytest.raises(InputFileError, match="not a zip archive"):
         FusedScan.load(bad)
     with pytest.raises(InputFileError):
         FusedScan.load(tmp_path / "missing.npz")
