@@ -21,33 +21,23 @@ def register(sub) -> None:
                                    "kept in .history/.")
     p.add_argument("--dir", metavar="DIR", help="taught folder")
     acts = p.add_subparsers(dest="action", metavar="ACTION")
-    a = acts.add_parser("list", help="all taught instances")
-    add_json_flag(a)
-    a.add_argument("--dir", metavar="DIR", help="taught folder", default=argparse.SUPPRESS)
-    a.set_defaults(func=do_list)
-    a = acts.add_parser("show", help="one record (NAME or NAME@VERSION)")
-    a.add_argument("name")
-    a.add_argument("--dir", metavar="DIR", help="taught folder", default=argparse.SUPPRESS)
-    add_json_flag(a)
-    a.set_defaults(func=do_show)
-    a = acts.add_parser("diff", help="differences: NAME (vs its previous version), or A B")
-    a.add_argument("a")
-    a.add_argument("b", nargs="?")
-    a.add_argument("--dir", metavar="DIR", help="taught folder", default=argparse.SUPPRESS)
-    add_json_flag(a)
-    a.set_defaults(func=do_diff)
-    a = acts.add_parser("history", help="kept versions of NAME")
-    a.add_argument("name")
-    a.add_argument("--dir", metavar="DIR", help="taught folder", default=argparse.SUPPRESS)
-    add_json_flag(a)
-    a.set_defaults(func=do_history)
-    a = acts.add_parser("rollback", help="make kept version N of NAME current again "
-                                         "(the current one is kept)")
-    a.add_argument("name")
-    a.add_argument("version", type=int)
-    a.add_argument("--dir", metavar="DIR", help="taught folder", default=argparse.SUPPRESS)
-    add_json_flag(a)
-    a.set_defaults(func=do_rollback)
+
+    def action(name: str, help: str, func, *positionals: tuple[str, dict]) -> None:
+        a = acts.add_parser(name, help=help)
+        for arg, kw in positionals:
+            a.add_argument(arg, **kw)
+        # --dir also after the action (aimm taught list --dir D); SUPPRESS keeps the group's
+        a.add_argument("--dir", metavar="DIR", help="taught folder", default=argparse.SUPPRESS)
+        add_json_flag(a)
+        a.set_defaults(func=func)
+
+    action("list", "all taught instances", do_list)
+    action("show", "one record (NAME or NAME@VERSION)", do_show, ("name", {}))
+    action("diff", "differences: NAME (vs its previous version), or A B", do_diff,
+           ("a", {}), ("b", {"nargs": "?"}))
+    action("history", "kept versions of NAME", do_history, ("name", {}))
+    action("rollback", "make kept version N of NAME current again (the current one is kept)",
+           do_rollback, ("name", {}), ("version", {"type": int}))
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1], dir=None)
 
 
