@@ -241,3 +241,23 @@ devices:
     p.write_text(p.read_text().replace("a2: 0.0004", "a2: 0.5"))
     with pytest.raises(Exception, match="kinematic_error.a2"):
         load_cell(p)
+
+
+def test_set_tcp_changes_reported_pose_and_targets_and_payload_is_range_checked():
+    arm, _ = make_arm(0.0)
+    arm.move_linear(make_T(DOWN, [0.4, 0.0, 0.2]))
+    flange = arm.flange_pose()
+    arm.set_tcp(make_T(t=[0, 0, 0.25]))  # a longer tool: the TCP is 10 cm further out
+    np.testing.assert_allclose(arm.pose(), flange @ make_T(t=[0, 0, 0.25]), atol=1e-12)
+    np.testing.assert_allclose(arm.flange_pose(), flange, atol=1e-12)  # nothing moved
+    T = make_T(DOWN, [0.45, 0.05, 0.1])
+    arm.move_linear(T)
+    np.testing.assert_allclose(arm.pose(), T, atol=1e-9)  # targets are TCP poses
+    with pytest.raises(DeviceError, match="4x4"):
+        arm.set_tcp(np.eye(3))
+    arm.set_payload(1.2, np.array([0, 0, 0.05]))
+    assert arm.payload[0] == 1.2 and arm.payload[1][2] == 0.05
+    for bad in (-0.1, 5.5):
+        with pytest.raises(DeviceError, match="payload"):
+            arm.set_payload(bad)
+    assert arm.payload[0] == 1.2  # a refused payload leaves the old one
