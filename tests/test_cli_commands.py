@@ -184,3 +184,16 @@ def test_taught_schema_accepts_every_shipped_record_and_each_loads_for_its_skill
         assert not list(v.iter_errors(yaml.safe_load(rec.path.read_text()))), name
         params_from_record(registry.get(rec.skill), rec)  # valid for the installed skill
     assert list(v.iter_errors({"skill": "pick", "params": {}}))  # schema_version is required
+
+
+def test_run_json_reports_a_bad_cell_like_a_bad_task(tmp_path: Path, capsys) -> None:
+    cell = tmp_path / "c.yaml"
+    cell.write_text(mini_cell(tmp_path).read_text().replace("repeatability: 3.0e-05",
+                                                             "repeatability: lots"))
+    assert "lots" in cell.read_text()
+    task = tmp_path / "t.yaml"
+    task.write_text("steps:\n  - {skill: wait, with: {seconds: 0.1}}\n")
+    assert main(["run", str(task), "--cell", str(cell), "--json"]) == 2
+    d = json.loads(capsys.readouterr().out)
+    assert d["status"] == "invalid" and d["problems"][0]["file"] == str(cell)
+    assert "devices.arm.repeatability" in d["problems"][0]["message"]

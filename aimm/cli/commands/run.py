@@ -79,13 +79,16 @@ def run_task(task_path: str | Path, args) -> int:
 
     from aimm.errors import InputFileError
 
-    try:
-        task = load_task(task_path, taught_dir=args.taught)  # every problem before anything moves
-    except InputFileError as e:
+    def invalid(e: InputFileError) -> None:
         if args.json:
             emit_json({"task": str(task_path), "status": "invalid", "ok": False, "problems": [
                 {"file": p.file, "line": p.line, "col": p.col, "message": p.message}
                 for p in e.problems]})
+
+    try:
+        task = load_task(task_path, taught_dir=args.taught)  # every problem before anything moves
+    except InputFileError as e:
+        invalid(e)
         raise
     if getattr(args, "resume", False):
         import os
@@ -96,7 +99,11 @@ def run_task(task_path: str | Path, args) -> int:
         resume_point(read_log(last_log(args.log_dir or os.environ.get("AIMM_RUNS", "runs"),
                                        task.name)))
     operator = make_operator(args)
-    cell = load_cell(args.cell or task.cell, seed=args.seed, operator=operator)
+    try:
+        cell = load_cell(args.cell or task.cell, seed=args.seed, operator=operator)
+    except InputFileError as e:  # a bad --cell file: the same JSON as a bad task file
+        invalid(e)
+        raise
     out = sys.stderr if args.json else sys.stdout
     try:
         attach_tool_button(args, cell)
