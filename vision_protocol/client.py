@@ -179,16 +179,7 @@ class VisionClient:
         self.server_info = hdr
 
     def _close_socket(self) -> None:
-        with self._cv:
-            s, self._sock = self._sock, None
-            if self._broken is None:
-                self._broken = ConnectionLost("connection closed")
-            self._cv.notify_all()
-        if s is not None:
-            try:
-                s.close()
-            except OSError:
-                pass
+        self._mark_broken(None, ConnectionLost("connection closed"))
 
     def close(self) -> None:
         with self._conn_lock:
@@ -238,9 +229,10 @@ class VisionClient:
         # Replies may be late by network time: the client waits a little beyond the deadline.
         return Pending(self, rid, header["type"], gen, time.monotonic() + wait + 1.0, h)
 
-    def _mark_broken(self, gen: int, err: VisionError) -> None:
+    def _mark_broken(self, gen: int | None, err: VisionError) -> None:
+        """Fail the connection of generation ``gen`` (None: whatever is current) and close it."""
         with self._cv:
-            if gen != self._gen:
+            if gen is not None and gen != self._gen:
                 return
             if self._broken is None:
                 self._broken = err
