@@ -124,6 +124,11 @@ def from_exception(exc: BaseException, skill: str | None = None) -> SkillFailure
                          recovery="check the device connection and power, then retry")
     if isinstance(exc, KeyboardInterrupt):
         return cancelled(skill=skill)
+    if isinstance(exc, AimmError):
+        # an expected failure with an operator message (operator input gone, a bad file):
+        # not a software fault
+        return execution("skill.error", str(exc) or type(exc).__name__, skill=skill,
+                         recovery="fix what the message says, then retry")
     return execution("skill.crashed", f"{type(exc).__name__}: {exc}", skill=skill,
                      recovery="this is a software fault: report it with the run log",
                      actions=(Action.RETRY, Action.SKIP, Action.ABORT))

@@ -1,7 +1,8 @@
 """gripper_open / gripper_close: the gripper primitives as skills, for task scripts.
 
 Closing can state what it expects (an object or nothing), so a task notices a missed part at the
-step that missed it instead of three steps later.
+step that missed it instead of three steps later. ``gripper_close`` is taught by putting the part
+between the fingers: it records the part's width and expects an object.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from typing import Any, Literal
 from pydantic import Field
 
 from skills.base import Skill, SkillParams, SkillResult
-from skills.failures import SkillFailure, execution, postcondition
+from skills.failures import SkillFailure, cancelled, execution, postcondition, precondition
 
 
 def check_fault(result: Any, skill: str) -> None:
@@ -40,7 +41,7 @@ class GripperOpen(Skill):
     description = "Open the gripper fully (releases any held object)."
     Params = GripperOpenParams
     needs = ("gripper",)
-    teachable = True
+    teachable = False  # nothing to show it: speed and force are written in the task
 
     def execute(self, ctx, p: GripperOpenParams) -> SkillResult:
         r = ctx.gripper.open(speed=p.speed, force=p.force)
@@ -58,6 +59,24 @@ class GripperClose(Skill):
     Params = GripperCloseParams
     needs = ("gripper",)
     teachable = True
+
+    def teach(self, ctx) -> GripperCloseParams:
+        """The operator puts the part between the open fingers: the gripper closes on it and
+        records its width (target 2 mm inside it) and that an object is expected."""
+        if ctx.gripper is None or ctx.operator is None:
+            raise precondition("teach.no_operator", "teaching gripper_close needs a gripper and "
+                               "an operator input", skill=self.name)
+        check_fault(ctx.gripper.open(), self.name)
+        if not ctx.operator.confirm("Hold the part between the open fingers (or leave them "
+                                    "empty to teach 'close on nothing'), then confirm"):
+            raise cancelled("teaching cancelled by the operator", code="teach.cancelled")
+        r = ctx.gripper.grasp(width=0.0)
+        check_fault(r, self.name)
+        ctx.gripper.open()  # hand the part back
+        if not r.object_detected:
+            return GripperCloseParams(expect="empty")
+        ctx.operator.notify(f"part width {r.width * 1000:.1f} mm")
+        return GripperCloseParams(width=round(max(0.0, r.width - 0.002), 4), expect="object")
 
     def execute(self, ctx, p: GripperCloseParams) -> SkillResult:
         r = ctx.gripper.grasp(width=p.width, speed=p.speed, force=p.force)

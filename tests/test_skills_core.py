@@ -230,3 +230,28 @@ def test_a_third_party_package_adds_a_skill_through_the_entry_point_group(tmp_pa
         sys.modules.pop("acme_skills", None)
         registry.load(force=True)
     assert "acme_deburr" not in registry.names()
+
+
+def test_gripper_close_is_taught_by_putting_the_part_between_the_fingers() -> None:
+    skill = registry.get("gripper_close")()
+    cell = fake_cell(part_present=True, operator=AnswerOperator([True]))
+    p = skill.run_teach(SkillContext(cell))
+    assert p.expect == "object" and p.width == pytest.approx(0.028)  # fake part is 30 mm
+    assert not cell.gripper.holding  # handed back
+    assert skill.run(SkillContext(cell), p).outputs["object_detected"]
+    cell = fake_cell(part_present=False, operator=AnswerOperator([True]))
+    assert skill.run_teach(SkillContext(cell)).expect == "empty"
+    cell = fake_cell(operator=AnswerOperator([False]))
+    with pytest.raises(SkillFailure) as e:
+        skill.run_teach(SkillContext(cell))
+    assert e.value.category is Category.CANCELLED and skill.state == "idle"
+    assert not registry.get("gripper_open").teachable  # nothing to teach: says so
+
+
+def test_an_expected_error_inside_a_skill_is_not_called_a_software_fault() -> None:
+    from aimm.errors import AimmError
+
+    f = from_exception(AimmError("operator script ran out of answers"), "wait")
+    assert f.code == "skill.error" and f.message == "operator script ran out of answers"
+    assert "software fault" not in f.recovery
+    assert from_exception(ZeroDivisionError("x"), "wait").code == "skill.crashed"
