@@ -192,6 +192,14 @@ tests:
     params: {roi: [0, 0, 5, 5]}
     pass: {fill_fraction: {above: 3}}
     colour: red
+  t3:
+    tool: presence
+    params: {roi: [0, 0, 5, 5]}
+    pass: {fil_fraction: {min: 0.3}}
+  t4:
+    tool: template
+    params: {template: no_such_template.png}
+    pass: {best_score: {min: 0.5}}
 """)
     with pytest.raises(InputFileError) as ei:
         load_jobs(f)
@@ -203,6 +211,9 @@ tests:
     assert f"{f}:13:5: test 't1' needs 'pass'" in text
     assert f"{f}:18:12: criterion for 'fill_fraction'" in text
     assert f"{f}:19:5:" in text and "unknown key 'colour'" in text
+    # a misspelt measurement fails at load time, naming what the tool measures
+    assert f"{f}:23:12: tool 'presence' has no measurement 'fil_fraction'; it measures count, fill_fraction" in text
+    assert "t4': cannot read template image" in text and "no_such_template.png" in text
     bad = tmp_path / "bad.yaml"
     bad.write_text("detectors: [unclosed\n")
     with pytest.raises(InputFileError, match="YAML syntax"):

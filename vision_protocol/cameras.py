@@ -80,9 +80,12 @@ class FolderCamera(ServerCamera):
     def _grab(self):
         p = self.files[self._i % len(self.files)]
         self._i += 1
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        try:
+            img = cv2.imdecode(np.fromfile(str(p), np.uint8), cv2.IMREAD_COLOR)
+        except OSError as e:
+            raise CameraFailure(f"camera {self.name!r}: cannot read {p}: {e.strerror or e}") from None
         if img is None:
-            raise CameraFailure(f"camera {self.name!r}: cannot read {p}")
+            raise CameraFailure(f"camera {self.name!r}: cannot decode {p}")
         return img, None
 
 

@@ -299,5 +299,9 @@ def _load_job(path: Path, sec: Any, name: str, spec: Any, kind: str, keys: set[s
                 for k in ("min", "max"):
                     if k in c and (isinstance(c[k], bool) or not isinstance(c[k], (int, float))):
                         probs.append(problem(path, c, k, f"{m}.{k} must be a number"))
+                known = getattr(job.tool, "MEASUREMENTS", ()) if job.tool is not None else ()
+                if known and m not in known:
+                    probs.append(problem(path, crit, m, f"tool '{job.tool.name}' has no measurement {m!r}; "
+                                                        f"it measures {', '.join(known)}"))
                 job.criteria[str(m)] = to_plain(c)
     return job if len(probs) == n0 else None

@@ -87,6 +87,9 @@ class Tool:
     name = "tool"
     PARAMS: dict[str, P] = {}
     COMMON = {"roi": P("roi")}
+    #: measurement names the tool reports (``count`` always): pass criteria are checked against
+    #: them when a job file loads, so a misspelt name fails at --check, not on the line
+    MEASUREMENTS: tuple[str, ...] = ()
 
     def __init__(self, params: dict[str, Any] | None, base_dir: str = ".") -> None:
         params = dict(params or {})

@@ -13,6 +13,7 @@ from vision_protocol.tools.base import P, Tool, ToolOutput, gray, threshold_mask
 
 class BlobTool(Tool):
     name = "blob"
+    MEASUREMENTS = ("count", "total_area_px", "largest_area_px", "threshold")
     PARAMS = {
         "polarity": P(str, "dark", choices=("dark", "light")),
         "threshold": P("int_or_otsu", "otsu"),

@@ -16,6 +16,7 @@ from vision_protocol.tools.base import P, ParamError, Tool, ToolOutput, gray, po
 
 class CircleTool(Tool):
     name = "circle"
+    MEASUREMENTS = ("count", "mean_radius_px")
     PARAMS = {
         "min_radius_px": P(int, 5, lo=1),
         "max_radius_px": P(int, 100, lo=1),

@@ -16,6 +16,7 @@ def _lab(bgr: tuple[float, float, float]) -> np.ndarray:
 
 class ColourTool(Tool):
     name = "colour"
+    MEASUREMENTS = ("count", "mean_b", "mean_g", "mean_r", "hue_deg", "saturation", "value", "delta_e")
     COMMON = {"roi": P("roi", required=True)}
     PARAMS = {"reference_bgr": P("bgr", None)}
 

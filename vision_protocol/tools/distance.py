@@ -10,6 +10,7 @@ from vision_protocol.tools.base import P, ParamError, Tool, ToolOutput
 
 class DistanceTool(Tool):
     name = "distance"
+    MEASUREMENTS = ("count", "distance_px", "dx_px", "dy_px", "distance_m")
     PARAMS = {"a": P(dict, required=True), "b": P(dict, required=True),
               "m_per_px": P(float, None, lo=0.0)}
 

@@ -16,6 +16,7 @@ from vision_protocol.tools.base import P, ParamError, Tool, ToolOutput, gray
 
 class MarkerTool(Tool):
     name = "marker"
+    MEASUREMENTS = ("count", "found_expected")
     PARAMS = {
         "kind": P(str, "qr", choices=("qr", "aruco")),
         "dictionary": P(str, "DICT_4X4_50"),

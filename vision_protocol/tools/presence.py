@@ -11,6 +11,7 @@ from vision_protocol.tools.base import P, Tool, ToolOutput, gray, threshold_mask
 
 class PresenceTool(Tool):
     name = "presence"
+    MEASUREMENTS = ("count", "fill_fraction", "mean_gray", "std_gray", "threshold")
     COMMON = {"roi": P("roi", required=True)}
     PARAMS = {
         "polarity": P(str, "dark", choices=("dark", "light")),

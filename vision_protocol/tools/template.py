@@ -15,6 +15,7 @@ from vision_protocol.tools.base import P, ParamError, Tool, ToolOutput, gray
 
 class TemplateTool(Tool):
     name = "template"
+    MEASUREMENTS = ("count", "best_score")
     PARAMS = {
         "template": P(str, required=True),
         "min_score": P(float, 0.7, lo=0.0, hi=1.0),
@@ -26,7 +27,8 @@ class TemplateTool(Tool):
 
     def setup(self) -> None:
         path = Path(self.base_dir) / self.p["template"]
-        t = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        # imdecode, not imread: no OpenCV warning on stderr beside our FILE:LINE message
+        t = cv2.imdecode(np.fromfile(str(path), np.uint8), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
         if t is None:
             raise ParamError("template", f"cannot read template image {path}")
         if min(t.shape) < 4:
