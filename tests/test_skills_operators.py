@@ -31,9 +31,10 @@ def test_terminal_questions_and_eof() -> None:
 def test_terminal_jog_keys_respect_free_axes() -> None:
     arm = FakeArm()
     p0 = arm.pose()
-    op = TerminalOperator(io.StringIO("ffw+a\n"), io.StringIO(), step=0.01)
+    # line by line (no tty): each line is jogged, the empty line confirms
+    op = TerminalOperator(io.StringIO("ff\nw+\na\n\nr\n"), io.StringIO(), step=0.01)
     assert op.guide(arm, "place it", FreeAxes.ALL) is True
-    assert np.allclose(arm.pose()[:3, 3] - p0[:3, 3], [0.01, 0.02, -0.02])
+    assert np.allclose(arm.pose()[:3, 3] - p0[:3, 3], [0.01, 0.02, -0.02])  # 'r' never read
     assert arm.hand_guiding is None  # hand-guiding ended
     out = io.StringIO()
     op = TerminalOperator(io.StringIO("ij c\n"), out)

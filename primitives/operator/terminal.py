@@ -8,7 +8,9 @@ when the pose is right). A sim arm cannot be pushed, so the same prompt accepts 
     +/-  step size x2 / /2      p  print pose    h  help
     Enter  confirm this pose    c or Esc  cancel
 
-Keys are read one at a time (cbreak mode) on a terminal, or as lines of keys from a pipe.
+Keys are read one at a time (cbreak mode) on a terminal, or as lines of keys from a pipe or a
+console without a tty; there a line of keys is jogged and an *empty* line confirms (so typing
+``w`` + Enter jogs, it does not confirm the pose half-way).
 The arm's free axes apply: a translation-only guide ignores rotation keys and vice versa.
 """
 
@@ -134,9 +136,11 @@ class TerminalOperator(OperatorInput):
                 line = self.stdin.readline()
                 if line == "":
                     raise OperatorGone("operator input closed while hand-guiding")
-                for ch in line.rstrip("\n"):
+                keys = line.rstrip("\r\n")
+                if not keys:
+                    yield "\n"  # an empty line is Enter
+                for ch in keys:
                     yield ch
-                yield "\n"
 
     def _jog_loop(self, arm: Any, free_axes: FreeAxes) -> bool:
         for key in self._keys():
