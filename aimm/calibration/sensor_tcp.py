@@ -238,18 +238,26 @@ def _assign_rotation_signs(obs: list[CircleObservation], R_X: np.ndarray,
     def errors(c, t, S):
         return np.linalg.norm(np.einsum("kij,kj->ki", Rs, S @ R_X.T + t) + ps - c, axis=1)
 
-    signs = np.zeros(len(obs))
-    x = A_pinv @ rhs_of(signs)
-    for _ in range(20):
-        c, t = x[:3], x[3:]
-        new = np.where(errors(c, t, S0) <= errors(c, t, S0 * flip), 1.0, -1.0)
-        if np.array_equal(new, signs):
-            break
-        signs = new
+    def alternate(signs):
         x = A_pinv @ rhs_of(signs)
-    c, t = x[:3], x[3:]
-    res = errors(c, t, S0 * np.column_stack([np.ones(len(signs)), signs, np.ones(len(signs))]))
-    return signs, c, t, float(np.sqrt(np.mean(res ** 2)))
+        for _ in range(20):
+            c, t = x[:3], x[3:]
+            new = np.where(errors(c, t, S0) <= errors(c, t, S0 * flip), 1.0, -1.0)
+            if np.array_equal(new, signs):
+                break
+            signs = new
+            x = A_pinv @ rhs_of(signs)
+        c, t = x[:3], x[3:]
+        res = errors(c, t, S0 * np.column_stack([np.ones(len(signs)), signs, np.ones(len(signs))]))
+        return signs, c, t, float(np.sqrt(np.mean(res ** 2)))
+
+    # Starting only from the midpoint fails for small rotations (the paper's rotations about
+    # the flange): the midpoint biases t by ~y/angle and the alternation locks onto a mixed,
+    # wrong assignment. An operator rarely crosses the sphere centre within one phase, so the
+    # all-same-side starts are added; the lowest residual wins.
+    n = len(obs)
+    return min((alternate(s0) for s0 in (np.zeros(n), np.ones(n), -np.ones(n))),
+               key=lambda r: r[3])
 
 
 def _check_translation_phase(ds: ProfileDataset, obs: list[CircleObservation]) -> None:
@@ -339,9 +347,12 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
                        + o.record.T_base_flange[:3, 3] for o, sg in used])
         c = cs.mean(axis=0)
         centre_rms = float(np.sqrt(np.mean(np.sum((cs - c) ** 2, axis=1))))
-        candidates.append((centre_rms, rms_rot, g, R_X, t_X, c, used))
+        # the right branch has a proper rotation that fits the translation phase *and* one
+        # sphere centre for all records; the mirrored branch fails at least one of the two
+        candidates.append((math.hypot(centre_rms, rms_rot), centre_rms, rms_rot, g, R_X, t_X, c,
+                           used))
     candidates.sort(key=lambda x: x[0])
-    centre_rms, rms_rot, g, R_X, t_X, c, used = candidates[0]
+    score, centre_rms, rms_rot, g, R_X, t_X, c, used = candidates[0]
     T_fs = make_T(R_X, t_X)
     warnings = _geometry_warnings(obs_all, R)
     per, rms, npts = _per_record(ds, T_fs, c, R, [o for o, _ in used], obs_all)
@@ -349,7 +360,7 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
         method="seed", T_flange_sensor=T_fs, sphere_centre_base=c, sphere_radius=R, rms_m=rms,
         records_used=len(used), points_used=npts, per_record=per, warnings=warnings,
         observations=obs_all, details={"centre_spread_m": centre_rms, "translation_phase_rms_m": rms_rot,
-                 "sign_margin": float(candidates[1][0] / max(centre_rms, 1e-12))})
+                 "sign_margin": float(candidates[1][0] / max(score, 1e-12))})
 
 
 def _geometry_warnings(obs: list[CircleObservation], R: float) -> list[str]:
