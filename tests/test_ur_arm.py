@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from aimm.errors import DeviceError, SafetyStopError, UnreachableError
-from aimm.geometry.transforms import T_from_ur, make_T, pose_error
+from aimm.geometry.transforms import make_T, pose_error
 from primitives.interfaces import FreeAxes
 from primitives.ur.arm import URArm
 from tests.ur_rtde_double import FakeRobot, make_classes
@@ -117,25 +117,6 @@ def test_ik_and_tool_button(arm, robot):
     assert arm.tool_digital_input()
 
 
-@pytest.mark.hardware
-@pytest.mark.skipif(not os.environ.get("AIMM_UR_HOST"), reason="set AIMM_UR_HOST to a robot or URSim")
-def test_live_robot_status_and_small_move():
-    arm = URArm(os.environ["AIMM_UR_HOST"])
-    try:
-        st = arm.status()
-        assert st.connected, st.message
-        T = arm.pose()
-        assert np.isfinite(T).all()
-        target = T.copy()
-        target[2, 3] += 0.01
-        arm.move_linear(target, speed=0.05)
-        assert pose_error(arm.pose(), target)[0] < 1e-3
-        arm.move_linear(T, speed=0.05)
-        assert T_from_ur(arm._r.getActualTCPPose()).shape == (4, 4)
-    finally:
-        arm.close()
-
-
 def test_tool_input_is_an_operator_confirm_button(arm, robot):
     import threading
 
@@ -186,3 +167,193 @@ def test_a_requested_stop_is_a_cancellation_not_a_fault():
     from skills.failures import Category, from_exception
 
     assert from_exception(MotionStoppedError("moveL stopped on request")).category is Category.CANCELLED
+
+
+# ------------------------------------------------------------------ the double against the real API
+
+
+def test_the_double_is_checked_against_the_real_pybind_signatures(robot):
+    from rtde_control import RTDEControlInterface
+
+    from tests.ur_rtde_double import check_call, mirrors, real_signatures
+
+    # the parser reads both overloads of moveL from the real docstring
+    shapes = [[p[0] for p in params] for params, _ in real_signatures(RTDEControlInterface, "moveL")]
+    assert ["pose", "speed", "acceleration", "asynchronous"] in shapes and ["path", "asynchronous"] in shapes
+    assert check_call(RTDEControlInterface, "moveL", ([0.0] * 6, 0.1, 0.5, True), {}) == "bool"
+    c = make_classes(robot).control("h")
+    with pytest.raises(TypeError, match="incompatible"):
+        c.setTcp(pose=[0.0] * 6)  # the real binding names it arg0: keywords fail there too
+    with pytest.raises(TypeError, match="incompatible"):
+        c.moveL([0.0] * 6, 0.1, 0.5, "yes")  # asynchronous must be a bool
+    with pytest.raises(TypeError, match="incompatible"):
+        c.freedriveMode([1, 1, 1, 0.5, 0, 0])  # free_axes are ints
+    with pytest.raises(ValueError, match="not within"):
+        c.moveJ([0.0] * 6, 5.0, 1.0, True)  # ur_rtde's own range check
+    with pytest.raises(AttributeError, match="invents"):
+        @mirrors(RTDEControlInterface)
+        class Bad:
+            def moveEverything(self):
+                return True
+
+
+def test_out_of_range_speed_is_a_device_error_not_a_traceback(arm, robot):
+    with pytest.raises(DeviceError, match="moveL rejected by ur_rtde.*not within"):
+        arm.move_linear(arm.pose(), speed=10.0)
+    assert not robot.motions
+
+
+# ------------------------------------------------------------------ safety and state
+
+
+def test_after_a_protective_stop_resume_is_explicit_and_restores_the_setup(arm, robot):
+    arm.set_tcp(make_T(t=[0, 0, 0.1]))
+    arm.set_payload(0.8, [0, 0, 0.03])
+    robot.protective_stop_after = 0
+    with pytest.raises(SafetyStopError):
+        arm.move_joints(arm.joints())
+    with pytest.raises(SafetyStopError, match="cannot resume: protective stop"):
+        arm.reconnect()  # still stopped: AIMM refuses, it never clears the stop
+    assert ("reuploadScript",) not in robot.calls
+    robot.safety_bits = 1  # the operator unlocks the stop on the pendant
+    robot.protective_stop_after = None
+    n = len(robot.motions)
+    with pytest.raises(DeviceError, match="control script is not running.*reconnect"):
+        arm.move_joints(arm.joints())
+    assert len(robot.motions) == n  # refused before sending
+    robot.calls.clear()
+    arm.reconnect()
+    assert robot.calls[0] == ("reuploadScript",)
+    assert ("setTcp", [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]) in robot.calls
+    assert ("setPayload", 0.8, [0.0, 0.0, 0.03]) in robot.calls
+    arm.move_joints(arm.joints())
+    assert robot.motions[-1][0] == "moveJ"
+
+
+def test_ik_during_a_stop_names_the_stop_not_unreachable(arm, robot):
+    robot.protective_stop()
+    with pytest.raises(SafetyStopError, match="protective stop"):
+        arm.inverse_kinematics(arm.pose())
+    with pytest.raises(SafetyStopError):
+        arm.can_reach(arm.pose())
+
+
+def test_no_motion_while_hand_guiding(arm, robot):
+    arm.start_hand_guiding(FreeAxes.TRANSLATIONS)
+    with pytest.raises(DeviceError, match="hand-guiding"):
+        arm.move_joints(arm.joints())
+    assert not robot.motions
+    arm.stop_hand_guiding()
+    arm.move_joints(arm.joints())
+    assert robot.motions
+
+
+def test_reads_after_a_connection_loss_are_refused_at_once(robot):
+    # watchdog thread polling slowly: the loss must still be caught by the call itself
+    a = URArm("h", classes=make_classes(robot), watchdog_hz=0.5, retry_delay=0.0)
+    try:
+        robot.connected = False
+        for read in (a.pose, a.joints, a.tool_digital_input):
+            with pytest.raises(DeviceError, match="state unknown"):
+                read()
+        with pytest.raises(DeviceError, match="state unknown"):
+            a.move_linear(make_T(t=[0.3, 0.1, 0.4]))
+        assert not robot.motions
+        assert a.describe()["state"] == "disconnected"
+    finally:
+        a.close()
+
+
+def test_half_open_connections_are_closed_before_a_retry(robot):
+    robot.control_constructor_failures = 1
+    a = URArm("h", classes=make_classes(robot), retry_delay=0.0, watchdog_hz=0)
+    assert robot.calls.count(("disconnect_receive",)) == 1  # the receive interface of try 1
+    a.close()
+    assert {("disconnect",), ("disconnect_io",)} <= set(robot.calls)
+    assert robot.calls.count(("disconnect_receive",)) == 2
+
+
+def test_tool_output_through_the_io_interface(arm, robot):
+    arm.set_tool_digital_output(1, True)
+    assert robot.tool_outputs == [False, True]
+    with pytest.raises(ValueError):
+        arm.set_tool_digital_output(2, True)
+
+
+def test_primitives_never_unlock_or_clear_a_safety_stop():
+    """AIMM has no code path that clears a stop: none of the calls that would is ever made."""
+    import pathlib
+    import re
+
+    src = "".join(p.read_text() for p in pathlib.Path(primitives_dir()).rglob("*.py"))
+    assert not re.search(r"unlockProtectiveStop|closeSafetyPopup|restartSafety|brakeRelease"
+                         r"|closePopup|powerOn", src)
+
+
+def primitives_dir():
+    import primitives
+
+    return primitives.__path__[0]
+
+
+# ------------------------------------------------------------------ the same checks on a real robot
+
+
+LIVE = os.environ.get("AIMM_UR_HOST")
+
+
+@pytest.fixture(params=["double", pytest.param("live", marks=[
+    pytest.mark.hardware,
+    pytest.mark.skipif(not LIVE, reason="set AIMM_UR_HOST to a robot or URSim")])])
+def any_arm(request):
+    if request.param == "double":
+        a = URArm("10.0.0.3", classes=make_classes(FakeRobot()), watchdog_hz=20.0, retry_delay=0.0)
+    else:
+        a = URArm(LIVE, watchdog_hz=10.0)
+    yield a
+    a.close()
+
+
+def test_same_checks_status_and_safety_bits(any_arm):
+    st = any_arm.status()
+    assert st.connected and st.ok, st.message
+    assert st.safety_bits & 1 and not st.safety_bits & 0b11111111100  # normal mode, no stop bit
+    info = any_arm.describe()
+    assert info["state"] == "ok" and "normal mode" in info["safety"]
+    time.sleep(0.3)  # longer than the watchdog period: kicks keep the controller running
+    assert any_arm.status().connected
+
+
+def test_same_checks_pose_ik_and_reach(any_arm):
+    T, q = any_arm.pose(), any_arm.joints()
+    assert np.isfinite(T).all() and q.shape == (6,)
+    q_ik = any_arm.inverse_kinematics(T, q)
+    assert np.allclose(q_ik, q, atol=1e-3)  # the solution nearest the current joints is them
+    assert any_arm.can_reach(T)
+    assert not any_arm.can_reach(make_T(t=[5.0, 0.0, 0.5]))
+
+
+def test_same_checks_hand_guiding_on_off_and_tool_input(any_arm):
+    assert isinstance(any_arm.tool_digital_input(0), bool)
+    assert isinstance(any_arm.tool_digital_input(1), bool)
+    for axes in (FreeAxes.TRANSLATIONS, FreeAxes.ALL):
+        any_arm.start_hand_guiding(axes)  # the arm holds still until a person pushes it
+        assert any_arm.status().hand_guiding
+        any_arm.stop_hand_guiding()
+        assert not any_arm.status().hand_guiding
+
+
+@pytest.mark.hardware
+@pytest.mark.skipif(not (LIVE and os.environ.get("AIMM_UR_ALLOW_MOTION") == "1"),
+                    reason="moves the arm 1 cm: set AIMM_UR_HOST and AIMM_UR_ALLOW_MOTION=1")
+def test_live_small_move_up_and_back():
+    arm = URArm(LIVE)
+    try:
+        T = arm.pose()
+        target = T.copy()
+        target[2, 3] += 0.01
+        arm.move_linear(target, speed=0.05)
+        assert pose_error(arm.pose(), target)[0] < 1e-3
+        arm.move_linear(T, speed=0.05)
+    finally:
+        arm.close()

@@ -50,6 +50,15 @@ class RTDEClasses:
                    rtde_io.RTDEIOInterface)
 
 
+def _ur_rtde_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ur_rtde")
+    except PackageNotFoundError:
+        return "not installed"
+
+
 class URArm(Arm):
     def __init__(self, host: str, *, classes: RTDEClasses | None = None, frequency: float = -1.0,
                  watchdog_hz: float = 10.0, connect_retries: int = 3, retry_delay: float = 1.0,
@@ -63,6 +72,7 @@ class URArm(Arm):
         self._lock = threading.RLock()
         self._tcp = np.eye(4) if tcp is None else np.asarray(tcp, float)
         self._hand_guiding: FreeAxes | None = None
+        self._payload: tuple[float, list[float]] | None = None
         self._state_known = False
         self._lost_reason: str | None = None
         self._stop_event = threading.Event()
@@ -84,13 +94,21 @@ class URArm(Arm):
     def _connect(self, retries: int, delay: float) -> None:
         last: Exception | None = None
         for attempt in range(max(1, retries)):
+            opened: list[Any] = []
             try:
                 self._r = self._classes.receive(self.host, self._frequency)
+                opened.append(self._r)
                 self._c = self._classes.control(self.host, self._frequency)
+                opened.append(self._c)
                 self._io = self._classes.io(self.host) if self._classes.io else None
                 break
             except RuntimeError as e:
                 last = e
+                for iface in opened:  # a half-open set of interfaces would leak RTDE sessions
+                    try:
+                        iface.disconnect()
+                    except RuntimeError:
+                        pass
                 if attempt + 1 < retries:
                     time.sleep(delay)
         else:
@@ -131,28 +149,65 @@ class URArm(Arm):
                     self._lost_reason = why
 
     def reconnect(self) -> None:
-        """Reconnect after a loss; the state is trusted again only after a fresh read."""
+        """Resume after a connection loss or after the operator cleared a stop on the pendant.
+
+        Offered to the operator, never called by AIMM on its own. Reconnects the interfaces that
+        dropped, restarts the RTDE control script if the controller stopped it (a protective stop
+        aborts it), then re-sends the watchdog, TCP and payload (a new script starts with the
+        installation's). Refused while a safety stop is still active: AIMM never clears one.
+        """
         with self._lock:
             try:
-                ok = bool(self._r.reconnect()) and bool(self._c.reconnect())
+                ok = True
+                for iface in (self._r, self._c, self._io):
+                    if iface is not None and not iface.isConnected():
+                        ok = bool(iface.reconnect()) and ok
+                if not ok:
+                    raise DeviceError(f"reconnect to the UR robot at {self.host} failed")
+                msg = safety.stop_message(int(self._r.getSafetyStatusBits()))
+                if msg:
+                    raise SafetyStopError(f"cannot resume: {msg}")
+                if not self._c.isProgramRunning() and not self._c.reuploadScript():
+                    raise DeviceError(f"could not restart the RTDE control script on {self.host}; "
+                                      "check that the robot is in remote control")
+                if self._watchdog_hz > 0:
+                    self._c.setWatchdog(self._watchdog_hz)
+                if not np.allclose(self._tcp, np.eye(4)):
+                    self._c.setTcp(T_to_ur(self._tcp))
+                if self._payload is not None:
+                    self._c.setPayload(*self._payload)
             except RuntimeError as e:
-                raise DeviceError(f"reconnect to {self.host} failed: {e}") from None
-            if not ok:
-                raise DeviceError(f"reconnect to {self.host} failed")
-            if self._watchdog_hz > 0:
-                self._c.setWatchdog(self._watchdog_hz)
+                raise DeviceError(f"reconnect to the UR robot at {self.host} failed: {e}") from None
             self._read_fresh_state()
 
     # ------------------------------------------------------------------ guards
-    def _guard(self) -> None:
+    def _check_known(self) -> None:
+        """Raise unless the connection is up now (not only at the last watchdog poll)."""
+        if self._state_known:
+            try:
+                up = bool(self._r.isConnected()) and bool(self._c.isConnected())
+            except RuntimeError as e:
+                up, self._lost_reason = False, str(e)
+            if not up:
+                self._state_known = False
+                self._lost_reason = self._lost_reason or "the RTDE connection dropped"
         if not self._state_known:
             raise DeviceError(f"connection to the UR robot at {self.host} lost "
                               f"({self._lost_reason or 'unknown reason'}); robot state unknown: "
                               "no command sent. Check the robot, then reconnect")
-        bits = int(self._r.getSafetyStatusBits())
-        msg = safety.stop_message(bits)
+
+    def _guard(self, motion: bool = False) -> None:
+        """Refuse a command, before anything is sent, unless the robot is known to accept it."""
+        self._check_known()
+        msg = safety.stop_message(int(self._r.getSafetyStatusBits()))
         if msg:
             raise SafetyStopError(msg)
+        if not self._c.isProgramRunning():
+            raise DeviceError(f"the RTDE control script is not running on {self.host} (a "
+                              "protective stop or the pendant stopped it): once the cell is safe, "
+                              "resume with reconnect")
+        if motion and self._hand_guiding is not None:
+            raise DeviceError("the arm is in hand-guiding mode: end hand-guiding before a motion")
 
     def _after(self, ok: bool, what: str) -> None:
         if ok:
@@ -168,15 +223,25 @@ class URArm(Arm):
             self._state_known = False
             self._lost_reason = f"connection lost during {what}"
             raise DeviceError(f"connection to the UR robot lost during {what}; robot state unknown")
+        if not self._c.isProgramRunning():
+            raise DeviceError(f"{what} refused: the RTDE control script stopped on the controller; "
+                              "once the cell is safe, resume with reconnect")
         raise DeviceError(f"the UR controller refused {what}")
+
+    def _send(self, what: str, send) -> bool:
+        """Call ur_rtde; its C++ errors (range checks are ValueError) become DeviceErrors."""
+        try:
+            return bool(send())
+        except (RuntimeError, ValueError) as e:
+            raise DeviceError(f"{what} rejected by ur_rtde: {e}") from None
 
     # ------------------------------------------------------------------ Arm
     def _motion(self, what: str, send) -> None:
         with self._lock:
-            self._guard()
+            self._guard(motion=True)
             self._stop_requested.clear()
             before = int(self._c.getAsyncOperationProgress())
-            ok = bool(send())
+            ok = self._send(what, send)
         self._after(ok, what)
         deadline = time.monotonic() + self._motion_timeout
         while True:
@@ -208,9 +273,11 @@ class URArm(Arm):
         self._motion("moveL", lambda: self._c.moveL(target, speed, acceleration, True))
 
     def pose(self) -> np.ndarray:
+        self._check_known()  # after a loss the receive buffer holds the last, stale pose
         return T_from_ur(self._r.getActualTCPPose())
 
     def joints(self) -> np.ndarray:
+        self._check_known()
         return np.asarray(self._r.getActualQ(), dtype=float)
 
     def stop(self) -> None:
@@ -225,8 +292,8 @@ class URArm(Arm):
     def set_tcp(self, T_flange_tcp) -> None:
         with self._lock:
             self._guard()
-            ok = self._c.setTcp(T_to_ur(np.asarray(T_flange_tcp)))
-            self._after(bool(ok), "setTcp")
+            pose = T_to_ur(np.asarray(T_flange_tcp))
+            self._after(self._send("setTcp", lambda: self._c.setTcp(pose)), "setTcp")
             self._tcp = np.asarray(T_flange_tcp, dtype=float).copy()
 
     def tcp(self) -> np.ndarray:
@@ -236,16 +303,19 @@ class URArm(Arm):
         cog = [0.0, 0.0, 0.0] if cog is None else [float(v) for v in np.asarray(cog).reshape(3)]
         with self._lock:
             self._guard()
-            self._after(bool(self._c.setPayload(float(mass), cog)), "setPayload")
+            self._after(self._send("setPayload", lambda: self._c.setPayload(float(mass), cog)),
+                        "setPayload")
+            self._payload = (float(mass), cog)
 
     def start_hand_guiding(self, free_axes: FreeAxes = FreeAxes.ALL) -> None:
         with self._lock:
             self._guard()
             if tuple(free_axes) == tuple(FreeAxes.ALL):
-                ok = self._c.teachMode()
+                ok = self._send("teachMode", self._c.teachMode)
             else:
-                ok = self._c.freedriveMode(list(free_axes), [0.0] * 6)
-            self._after(bool(ok), "hand-guiding")
+                axes = [int(a) for a in free_axes]
+                ok = self._send("freedriveMode", lambda: self._c.freedriveMode(axes, [0.0] * 6))
+            self._after(ok, "hand-guiding")
             self._hand_guiding = FreeAxes(free_axes)
 
     def stop_hand_guiding(self) -> None:
@@ -277,10 +347,16 @@ class URArm(Arm):
         pose = T_to_ur(np.asarray(T_base_tcp))
         qn = [float(v) for v in (self.joints() if q_near is None else np.asarray(q_near).reshape(6))]
         with self._lock:
+            # IK runs in the controller script: while stopped it answers "no solution", which
+            # would read as "unreachable" — so the guard names the real reason first.
+            self._guard()
             if not self._c.getInverseKinematicsHasSolution(pose, qn):
                 raise UnreachableError(f"pose {np.round(pose, 4).tolist()} has no IK solution "
                                        "on the UR controller")
-            return np.asarray(self._c.getInverseKinematics(pose, qn), dtype=float)
+            q = self._c.getInverseKinematics(pose, qn)
+        if len(q) != 6:  # ur_rtde returns [] when the controller did not answer
+            raise DeviceError("the UR controller returned no IK solution although it reported one")
+        return np.asarray(q, dtype=float)
 
     def can_reach(self, T_base_tcp) -> bool:
         try:
@@ -291,15 +367,32 @@ class URArm(Arm):
 
     def tool_digital_input(self, index: int = 0) -> bool:
         """The tool's digital input ``index`` (0 or 1): an operator confirm button."""
+        if index not in (0, 1):
+            raise ValueError("a UR tool has digital inputs 0 and 1")
+        self._check_known()  # a stale "pressed" must not confirm anything
         return bool(self._r.getDigitalInState(TOOL_INPUT_BASE + index))
+
+    def set_tool_digital_output(self, index: int, value: bool) -> None:
+        """Tool digital output ``index`` (0 or 1), through RTDEIOInterface (e.g. a lamp, a valve)."""
+        if index not in (0, 1):
+            raise ValueError("a UR tool has digital outputs 0 and 1")
+        if self._io is None:
+            raise DeviceError("no RTDE IO interface: tool outputs unavailable")
+        with self._lock:
+            self._guard()
+            self._after(self._send("setToolDigitalOut",
+                                   lambda: self._io.setToolDigitalOut(index, bool(value))),
+                        "setToolDigitalOut")
 
     def describe(self) -> dict:
         st = self.status()
+        stop = safety.stop_message(st.safety_bits)
         info = {"name": self.name, "backend": "ur", "host": self.host,
-                "state": "ok" if st.ok else "stopped" if st.connected else "disconnected",
+                "state": "disconnected" if not st.connected else "stopped" if stop else "ok",
+                "ur_rtde": _ur_rtde_version(),
                 "safety": safety.describe(st.safety_bits),
                 "joints": [round(float(v), 4) for v in self.joints()] if st.connected else None}
-        if not st.ok:
+        if not st.connected or stop:
             info["error"] = st.message or "not ready"
         return info
 
@@ -308,6 +401,11 @@ class URArm(Arm):
         with self._lock:
             try:
                 self.stop_hand_guiding()
-                self._c.disconnect()
-            except (RuntimeError, AttributeError):
+            except RuntimeError:
                 pass
+            for iface in (self._c, self._io, self._r):
+                try:
+                    if iface is not None:
+                        iface.disconnect()
+                except (RuntimeError, AttributeError):
+                    pass
