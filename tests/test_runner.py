@@ -371,3 +371,38 @@ def test_progress_is_shown_for_long_steps_only(folder: Path, monkeypatch) -> Non
         assert "…" not in out_of(io.StringIO())
     finally:
         registry.unregister("test_slow")
+
+
+class _StopOnce(Skill):
+    """Counts its runs; on the 5th a stop is requested mid-step (as Ctrl-C would)."""
+
+    name = "test_stop_once"
+    calls = 0
+
+    def execute(self, ctx, params) -> SkillResult:
+        _StopOnce.calls += 1
+        if _StopOnce.calls == 5:
+            ctx.control.request_cancel()
+            ctx.check_cancel()
+        return SkillResult()
+
+
+def test_resume_inside_a_repeat_block_continues_that_iteration(folder: Path) -> None:
+    _StopOnce.calls = 0
+    registry.register(_StopOnce)
+    try:
+        p = write_task(folder, "steps:\n  - {skill: move_to, use: home}\n"
+                               "  - id: cyc\n    repeat: 4\n    steps:\n"
+                               "      - {id: a, skill: test_stop_once}\n"
+                               "      - {id: b, skill: test_stop_once}\n")
+        s, cell, _ = run(folder, p)
+        # runs 1-4 = iterations 1-2, run 5 = 'a' of iteration 3, stopped
+        assert s.status == "stopped" and s.stopped_at == "a" and len(s.cycles) == 2
+        s2, _, _ = run(folder, p, cell, resume=True)
+        assert s2.status == "completed"
+        assert s2.steps["home"].runs == 0
+        # iteration 3 from its interrupted step 'a', then iteration 4: 2 + 2 runs, 2 cycles
+        assert (s2.steps["a"].ok, s2.steps["b"].ok) == (2, 2) and len(s2.cycles) == 2
+        assert _StopOnce.calls == 5 + 4
+    finally:
+        registry.unregister("test_stop_once")
