@@ -326,7 +326,11 @@ class Runner:
         if u.kind == "operator":
             op = self.ctx.operator
             if op is None:
-                raise _Abort(None, "aborted", None)
+                raise _Abort(SkillFailure(Category.PRECONDITION, "operator.missing",
+                                          f"repeat '{block.id}' asks the operator whether to stop, "
+                                          "but no operator input is configured",
+                                          recovery="run with a terminal or --operator-script"),
+                             "aborted", None)
             return bool(op.confirm(u.value))
         return False
 

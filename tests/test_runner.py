@@ -406,3 +406,11 @@ def test_resume_inside_a_repeat_block_continues_that_iteration(folder: Path) -> 
         assert _StopOnce.calls == 5 + 4
     finally:
         registry.unregister("test_stop_once")
+
+
+def test_until_operator_without_an_operator_aborts_with_a_reason(folder: Path) -> None:
+    p = write_task(folder, "steps:\n  - id: cyc\n    repeat: {until: {operator: 'Stop now?'}}\n"
+                           "    steps:\n      - {skill: move_to, use: home}\n")
+    s, _, _ = run(folder, p)  # fake_cell without operator input
+    assert s.status == "aborted" and s.failure["code"] == "operator.missing"
+    assert "'cyc'" in s.failure["message"] and s.steps["home"].ok == 1
