@@ -700,8 +700,9 @@ def print_summary(summary: RunSummary, console: Any = None) -> None:
     # soft_wrap: a FILE:LINE message stays on one line in pipes and logs (grep, editors)
     if summary.failure:
         f = summary.failure
-        c.print(f"[bold red]{escape(f['category'])} failure[/bold red] at step "
-                + escape(f"'{summary.stopped_at}': [{f['code']}] {f['message']}"), soft_wrap=True)
+        where = f" at step '{summary.stopped_at}'" if summary.stopped_at else ""
+        c.print(f"[bold red]{escape(f['category'])} failure[/bold red]"
+                + escape(f"{where}: [{f['code']}] {f['message']}"), soft_wrap=True)
         if f.get("recovery"):
             c.print(escape(f"what to do: {f['recovery']}"), soft_wrap=True)
     for p in summary.problems:
