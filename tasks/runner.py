@@ -291,6 +291,12 @@ class Runner:
         first = resume[0][1] if resume else 0
         inner = resume[1:] if resume else None
         cap = 1 if self.dry_run else block.iterations_cap
+        if self.dry_run and block.until is not None and block.until.kind == "operator" \
+                and self.ctx.operator is None:
+            f = self._no_operator(block)
+            self.summary.problems.append({"step": block.id, "line": block.line,
+                                          "file": str(self.task.path), **f.to_dict()})
+            self.log.write("dry_run_problem", id=block.id, **f.to_dict())
         for it in range(first, cap):
             c0, s0 = time.perf_counter(), self.ctx.now()
             self._run_list(block.steps, prefix + [[i, it]], inner or None)
@@ -326,13 +332,16 @@ class Runner:
         if u.kind == "operator":
             op = self.ctx.operator
             if op is None:
-                raise _Abort(SkillFailure(Category.PRECONDITION, "operator.missing",
-                                          f"repeat '{block.id}' asks the operator whether to stop, "
-                                          "but no operator input is configured",
-                                          recovery="run with a terminal or --operator-script"),
-                             "aborted", None)
+                raise _Abort(self._no_operator(block), "aborted", None)
             return bool(op.confirm(u.value))
         return False
+
+    @staticmethod
+    def _no_operator(block: Block) -> SkillFailure:
+        return SkillFailure(Category.PRECONDITION, "operator.missing",
+                            f"repeat '{block.id}' asks the operator whether to stop, but no "
+                            "operator input is configured",
+                            recovery="run with a terminal or --operator-script")
 
     def _skill(self, step: Step) -> Skill:
         # one instance (one lifecycle machine) per skill class: steps run one at a time, and a

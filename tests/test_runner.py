@@ -411,6 +411,9 @@ def test_resume_inside_a_repeat_block_continues_that_iteration(folder: Path) -> 
 def test_until_operator_without_an_operator_aborts_with_a_reason(folder: Path) -> None:
     p = write_task(folder, "steps:\n  - id: cyc\n    repeat: {until: {operator: 'Stop now?'}}\n"
                            "    steps:\n      - {skill: move_to, use: home}\n")
+    s, _, _ = run(folder, p, dry_run=True)  # found before anything moves
+    assert s.status == "dry_run_failed" and s.problems[0]["code"] == "operator.missing"
+    assert s.problems[0]["line"] == 4
     s, _, _ = run(folder, p)  # fake_cell without operator input
     assert s.status == "aborted" and s.failure["code"] == "operator.missing"
     assert "'cyc'" in s.failure["message"] and s.steps["home"].ok == 1
