@@ -86,6 +86,23 @@ def _parse_header(path: Path, raw: bytes) -> tuple[str, list[_Element], int]:
     return fmt, elements, body_start
 
 
+def _skip_binary_lists(path: Path, raw: bytes, pos: int, el: _Element, endian: str) -> int:
+    """Byte offset after a binary element with list properties (item by item: lists vary in length)."""
+    props = [(np.dtype(endian + t).itemsize, None if ct is None else np.dtype(endian + ct))
+             for _, t, ct in el.props]
+    for _ in range(el.count):
+        for size, count_dt in props:
+            if count_dt is not None:
+                if pos + count_dt.itemsize > len(raw):
+                    raise InputFileError.at(path, f"PLY ends early in '{el.name}'", el.line, 1)
+                size *= int(np.frombuffer(raw, count_dt, 1, pos)[0])
+                pos += count_dt.itemsize
+            pos += size
+    if pos > len(raw):
+        raise InputFileError.at(path, f"PLY ends early in '{el.name}'", el.line, 1)
+    return pos
+
+
 def read_ply(path: str | Path) -> PointCloud:
     """Read the vertex table of a PLY file (any of the three encodings)."""
     path = Path(path)
@@ -136,10 +153,8 @@ def read_ply(path: str | Path) -> PointCloud:
             if any(p[2] is not None for p in el.props):
                 if el.name == "vertex":
                     raise InputFileError.at(path, "list properties in 'vertex' are not supported", el.line, 1)
-                if cols is None:
-                    raise InputFileError.at(path, "list elements before 'vertex' are not supported "
-                                            "in binary PLY", el.line, 1)
-                break
+                pos = _skip_binary_lists(path, raw, pos, el, endian)  # e.g. faces written first
+                continue
             dt = np.dtype([(n, endian + t) for n, t, _ in el.props])
             nbytes = dt.itemsize * el.count
             if pos + nbytes > len(raw):
@@ -205,6 +220,8 @@ def write_ply(path: str | Path, cloud: PointCloud | np.ndarray, binary: bool = T
         with os.fdopen(fd, "wb") as f:
             f.write(head)
             f.write(body)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:

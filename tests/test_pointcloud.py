@@ -41,6 +41,28 @@ def test_reads_big_endian_float_ply_with_faces_written_by_another_tool(tmp_path)
     assert np.allclose(load_points(p), pts.astype(float))
 
 
+def test_binary_le_ply_with_face_lists_before_the_vertices(tmp_path):
+    """Elements in another order (faces first, lists of varying length, CRLF header, type
+    aliases float32/uint8) as some writers produce them."""
+    pts = np.array([[0.5, -1, 2], [1, 0, 0.25], [0, 1, 0], [3, 2, 1]])
+    head = (b"ply\r\nformat binary_little_endian 1.0\r\nobj_info x\r\nelement face 2\r\n"
+            b"property list uint8 int32 vertex_indices\r\nproperty uchar flags\r\nelement vertex 4\r\n"
+            b"property float32 x\r\nproperty float32 y\r\nproperty float32 z\r\n"
+            b"property uint8 red\r\nproperty uint8 green\r\nproperty uint8 blue\r\nend_header\r\n")
+    faces = (bytes([3]) + np.array([0, 1, 2], "<i4").tobytes() + bytes([7])
+             + bytes([4]) + np.array([0, 1, 2, 3], "<i4").tobytes() + bytes([9]))
+    v = np.zeros(4, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
+    v["x"], v["y"], v["z"] = pts.T
+    v["r"], v["g"], v["b"] = 10, 20, 30
+    p = tmp_path / "faces_first.ply"
+    p.write_bytes(head + faces + v.tobytes())
+    c = read_ply(p)
+    assert np.allclose(c.points, pts) and np.array_equal(c.colors[0], [10, 20, 30])
+    p.write_bytes(head + faces[:-3])  # truncated inside the face list
+    with pytest.raises(InputFileError, match="ends early in 'face'"):
+        read_ply(p)
+
+
 def test_ascii_ply_with_extra_columns_and_uchar_colours(tmp_path):
     p = tmp_path / "a.ply"
     p.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty double x\nproperty double y\n"
