@@ -72,11 +72,41 @@ def test_missing_completion_means_untrusted_intrinsics(rig):
     emu, cam = rig
     cam.set_zoom(1000)
     emu.inject = "no_completion"
-    with pytest.raises(DeviceError, match="did not answer"):
+    with pytest.raises(DeviceError, match="not confirmed complete"):
         cam.set_zoom(9000)
-    # The lens moved, the completion never came: intrinsics follow the position it reports now.
+    # The lens moved, the completion never came: neither intrinsics nor frames are trusted,
+    # even though an inquiry would now report 9000.
     emu.inject = None
+    with pytest.raises(DeviceError, match="never reported completion"):
+        cam.intrinsics()
+    with pytest.raises(DeviceError, match="never reported completion"):
+        cam.capture()
+    cam.set_zoom(9000)  # a zoom command that completes makes them trusted again
     assert cam.intrinsics().fx == pytest.approx(800 + 9000 * 0.25)
+
+
+def test_a_late_completion_is_accepted_and_stray_replies_skipped(rig):
+    emu, cam = rig
+    cam.completion_timeout = 0.2
+    emu.completion_delay = 0.4
+    with pytest.raises(DeviceError, match="not confirmed complete"):
+        cam.set_zoom(4000)
+    with pytest.raises(DeviceError, match="never reported completion"):
+        cam.intrinsics()  # still moving
+    import time
+
+    time.sleep(0.4)
+    assert cam.intrinsics().fx == pytest.approx(800 + 4000 * 0.25)  # the completion came
+    emu.completion_delay = 0.0
+
+
+def test_start_up_zoom_is_trusted_only_at_rest(rig):
+    emu, cam = rig
+    emu.position = 2000  # where someone left the lens before we connected
+    assert cam.intrinsics().fx == pytest.approx(800 + 2000 * 0.25)
+    assert cam.version() == {"vendor": "0x0020", "model": "0x0467", "rom": "0x0100"}
+    info = cam.describe()
+    assert info["state"] == "ok" and info["zoom"] == 2000 and info["model"] == "0x0467"
 
 
 def test_silent_camera_times_out(rig):
@@ -86,3 +116,68 @@ def test_silent_camera_times_out(rig):
         cam.zoom()
     with pytest.raises(DeviceError, match="outside"):
         cam.set_zoom(99999)
+
+
+def _camera_info_yaml(f: float, cx: float, k1: float) -> str:
+    return f"""\
+image_width: 640
+image_height: 480
+camera_name: zoom_cam
+camera_matrix: {{rows: 3, cols: 3, data: [{f}, 0, {cx}, 0, {f}, 240, 0, 0, 1]}}
+distortion_model: plumb_bob
+distortion_coefficients: {{rows: 1, cols: 5, data: [{k1}, 0, 0, 0, 0]}}
+"""
+
+
+def test_cell_file_builds_a_visca_camera_on_a_real_zoom_table(tmp_path):
+    """The cell path users take: cell YAML -> backend -> load_zoom_table -> intrinsics_at."""
+    from aimm.calibration.zoom_table import load_zoom_table
+    from primitives.cell import load_cell
+
+    pty = PtyPair(tmp_path)
+    emu = ViscaEmulator(pty.a).start()
+    (tmp_path / "frames").mkdir()
+    cv2.imwrite(str(tmp_path / "frames" / "000.png"), np.zeros((480, 640, 3), np.uint8))
+    (tmp_path / "cal_16384.yaml").write_text(_camera_info_yaml(3200.0, 330.0, -0.02))
+    (tmp_path / "zoom_table.yaml").write_text(f"""\
+zoom_table:
+  camera_name: zoom_cam
+  entries:
+    - zoom: 0
+      camera_info:
+{_indent(_camera_info_yaml(800.0, 320.0, -0.2), 8)}
+    - zoom: 16384
+      camera_info_file: cal_16384.yaml
+""")
+    (tmp_path / "cell.yaml").write_text(f"""\
+name: zoom-cell
+devices:
+  zoom_camera: {{kind: zoom_camera, backend: visca, port: {pty.b}, zoom_table: zoom_table.yaml,
+                mount: base, pose: [0.5, 0, 0.8, 3.14159, 0, 0], frames: frames}}
+""")
+    cell = load_cell(tmp_path / "cell.yaml")
+    try:
+        cam = cell.device("zoom_camera")
+        assert isinstance(cam, ViscaZoomCamera) and cam.zoom_range == (0, 16384)
+        cam.set_zoom(8192)
+        table = load_zoom_table(tmp_path / "zoom_table.yaml")
+        K = cam.intrinsics().K
+        assert np.allclose(K, table.intrinsics_at(8192).K)
+        assert K[0, 0] == pytest.approx(1600.0)  # focal length interpolated in log space
+        assert cam.intrinsics().D[0] == pytest.approx(-0.11)
+        frame = cam.capture()
+        assert frame.zoom == 8192 and np.allclose(frame.intrinsics.K, K)
+        with pytest.raises(DeviceError, match="outside"):
+            cam.set_zoom(20000)  # beyond the calibrated range
+        emu.position = 20000  # moved by hand (or by another controller) past the table
+        cam._settled_zoom = None
+        with pytest.raises(DeviceError, match="outside the calibrated range"):
+            cam.intrinsics()
+    finally:
+        cell.close()
+        emu.stop()
+        pty.close()
+
+
+def _indent(text: str, n: int) -> str:
+    return "".join(" " * n + line + "\n" for line in text.splitlines())

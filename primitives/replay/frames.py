@@ -65,6 +65,14 @@ class FrameSource:
             raise DeviceError(f"no frame from {self.source}")
         return frame
 
+    def flush(self, frames: int = 4) -> None:
+        """Drop frames a capture device has already queued (V4L2 keeps a few buffers), so the
+        next read shows the scene now. Files and folders are replayed as recorded: no-op."""
+        if self.kind != "device" or self._cap is None:
+            return
+        for _ in range(frames):
+            self._cap.grab()
+
     def close(self) -> None:
         if self._cap is not None:
             self._cap.release()

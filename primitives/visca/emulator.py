@@ -24,6 +24,8 @@ class ViscaEmulator:
         self.speed = speed  # zoom units per second
         self.position = zoom_range[0]
         self.inject: str | None = None
+        self.completion_delay = 0.0  # s after the travel before the completion reply (a slow lens)
+        self.version = bytes([0x00, 0x20, 0x04, 0x67, 0x01, 0x00, 0x02])  # vendor, model, ROM, sockets
         self.commands: list[bytes] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -66,7 +68,7 @@ class ViscaEmulator:
                 return
             self._reply(b"\x41")
             travel = abs(target - self.position) / self.speed
-            time.sleep(travel)
+            time.sleep(travel + self.completion_delay)
             self.position = target
             if self.inject != "no_completion":
                 self._reply(b"\x51")
@@ -75,7 +77,7 @@ class ViscaEmulator:
         elif body == b"\x01\x00\x01":
             self._reply(b"\x50")
         elif body == b"\x09\x00\x02":
-            self._reply(b"\x50\x00\x20\x04\x67\x01\x00\x02")  # vendor, model, rom, sockets
+            self._reply(b"\x50" + self.version)
         else:
             self._reply(b"\x60\x02")
 
