@@ -110,6 +110,30 @@ def search_pattern(poly: np.ndarray, footprint: tuple[float, float], overlap: fl
     return [tiles[i] for i in order]
 
 
+def sim_truth_positions(ctx) -> dict[str, np.ndarray] | None:
+    """On a simulated cell: the true base-frame positions of the movable parts, taken just before
+    the gripper closes (closing fingers centre a part, so afterwards it sits where the grasp was).
+    None on real cells, where the truth is not known."""
+    world = getattr(ctx, "world", None)
+    if world is None or not hasattr(world, "scene") or not hasattr(world, "held"):
+        return None
+    return {o.name: np.asarray(world.T_base_obj(o.name), dtype=float)[:3, 3]
+            for o in world.scene.objects if getattr(o, "movable", False)}
+
+
+def sim_truth_grasp_error(ctx, before: dict[str, np.ndarray] | None,
+                          T_base_grasp: np.ndarray) -> dict | None:
+    """How far (horizontally) the grasp was from where the part it now holds really was — the
+    pick position error of the production report (sim truth; None when unknown)."""
+    if before is None:
+        return None
+    held = [n for n in ctx.world.held() if n in before]
+    if not held:
+        return None
+    q = before[held[0]]
+    return {"object": held[0], "error_m": float(np.linalg.norm(q[:2] - T_base_grasp[:2, 3]))}
+
+
 def vision_failure(e: Exception, skill: str) -> SkillFailure:
     from vision_protocol import errors as ve
 
@@ -342,8 +366,10 @@ class VisionPick(Skill):
                 T_g = self.grasp_pose(ctx, p, q, d.angle)
                 if not arm.can_reach(T_g) or not arm.can_reach(offset_along_tool(T_g, -p.approach)):
                     break  # out of reach from here: keep searching
-                self._pick(ctx, p, T_g)
-                ctx.event("vision_pick", point_frame=q.tolist(), images=images, score=d.score)
+                truth = self._pick(ctx, p, T_g)
+                ctx.event("vision_pick", object=p.object, frame=p.frame, point_frame=q.tolist(),
+                          grasp_base=T_g[:3, 3].tolist(), images=images, score=d.score,
+                          sim_truth=truth)
                 return SkillResult(message=f"picked {p.object}",
                                    outputs={"object": p.object, "point_in_frame": q.tolist(),
                                             "T_base_grasp": T_g.tolist(), "images": images,
@@ -355,12 +381,14 @@ class VisionPick(Skill):
                                  "re-teach the search line/region if parts now arrive elsewhere",
                         skill=self.name, detail={"images": images, "detections": seen})
 
-    def _pick(self, ctx, p: VisionPickParams, T_g: np.ndarray) -> None:
+    def _pick(self, ctx, p: VisionPickParams, T_g: np.ndarray) -> dict | None:
+        """Approach, grasp, retreat; returns the sim-truth grasp error (None on real cells)."""
         arm, gripper = ctx.arm, ctx.gripper
         T_app = offset_along_tool(T_g, -p.approach)
         arm.move_linear(T_app, speed=p.speed * 2)
         ctx.check_cancel()
         arm.move_linear(T_g, speed=p.speed)
+        before = sim_truth_positions(ctx)
         r = gripper.grasp(width=p.width, force=p.force)
         if not r.object_detected:
             gripper.open()
@@ -370,7 +398,9 @@ class VisionPick(Skill):
                             "heights and the camera calibration; re-teach if needed",
                             skill=self.name, detail={"width": r.width})
         ctx.world_model.held_object = p.object
+        truth = sim_truth_grasp_error(ctx, before, T_g)
         arm.move_linear(T_app, speed=p.speed)
+        return truth
 
     def postconditions(self, ctx, p: VisionPickParams, result) -> list[SkillFailure]:
         if not ctx.gripper.status().object_detected:
