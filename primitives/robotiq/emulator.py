@@ -26,7 +26,6 @@ from primitives.robotiq.registers import (
 
 
 class GripperEmulator:
-    ACTIVATION_TIME = 0.05  # s (the real one takes ~1-2 s with a full stroke; kept short for tests)
 
     def __init__(self, port: str, *, model: str = "2f-85", slave: int = DEFAULT_SLAVE,
                  baudrate: int = 115200, object_width: float | None = None) -> None:
@@ -36,6 +35,8 @@ class GripperEmulator:
         self.model = MODELS[model]
         self.object_width = object_width  # m; None = nothing between the fingers
         self.fault = 0
+        self.fault_persists = False  # True: the cause stays (a jam), a reset does not clear it
+        self.activation_time = 0.05  # s (a real one takes ~1-2 s, a full stroke; short for tests)
         self.inject: str | None = None  # "timeout" | "crc" | None
         self.requests = 0
         self._lock = threading.Lock()
@@ -76,7 +77,7 @@ class GripperEmulator:
 
     def _activated(self) -> bool:
         return (self._activated_at is not None
-                and time.monotonic() - self._activated_at >= self.ACTIVATION_TIME)
+                and time.monotonic() - self._activated_at >= self.activation_time)
 
     def status(self) -> Status:
         with self._lock:
@@ -84,7 +85,7 @@ class GripperEmulator:
             act = self._cmd.activate
             if not act:
                 sta = ActivationStatus.RESET
-            elif self._activated():
+            elif self._activated() and self.fault != 0x0D:  # an activation fault stops it
                 sta = ActivationStatus.COMPLETE
             else:
                 sta = ActivationStatus.IN_PROGRESS
@@ -99,7 +100,8 @@ class GripperEmulator:
             cmd = Command.from_registers(regs)
             if not cmd.activate:
                 self._activated_at = None
-                self.fault = 0 if self.fault in (0x05, 0x06, 0x07) else self.fault
+                if not self.fault_persists:
+                    self.fault = 0  # a reset clears faults whose cause is gone
             elif self._activated_at is None:
                 self._activated_at = time.monotonic()
             if cmd.go:

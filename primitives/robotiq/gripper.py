@@ -16,7 +16,6 @@ from primitives.interfaces import GraspResult, Gripper, GripperStatus
 from primitives.robotiq.registers import (
     COMMAND_REGISTER,
     DEFAULT_SLAVE,
-    MINOR_FAULTS,
     MODELS,
     STATUS_REGISTER,
     ActivationStatus,
@@ -99,12 +98,12 @@ class RobotiqGripper(Gripper):
         return Status.from_registers(list(rr.registers))
 
     def _check_fault(self, st: Status) -> None:
-        if st.fault and st.fault not in MINOR_FAULTS:
+        if st.blocking_fault:
             raise DeviceError(st.fault_message or "gripper fault")
 
     # -- Gripper interface
     def activate(self) -> None:
-        self._write(Command(activate=False))  # reset clears a previous fault
+        self._write(Command(activate=False))  # reset: the rising edge of rACT clears major faults
         self._write(Command(activate=True))
         deadline = time.monotonic() + self.activation_timeout
         while True:

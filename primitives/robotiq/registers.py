@@ -8,6 +8,13 @@ Gripper -> robot: 3 registers from 2000 (0x07D0), read with FC04 (FC03 works too
   byte 2 FAULT (gFLT low nibble, kFLT high nibble), byte 3 gPR echo, byte 4 gPO position,
   byte 5 gCU current (x 10 mA).
 Registers carry two bytes each, the lower-numbered byte in the high half.
+
+Checked against frames published with Robotiq's manual (see tests/test_robotiq.py): activation
+``09 10 03 E8 00 03 06 00 00 00 00 00 00 73 30``, close at full speed and force
+``09 10 03 E8 00 03 06 09 00 00 FF FF FF 42 29``, status replies ``09 03 02 31 00 ..``
+(activation complete) and ``09 03 06 B9 00 00 FF BD 00 ..`` (object detected while closing).
+Fault classes per the manual: priority faults 0x05/0x07 (the action waits or is ignored), minor
+faults 0x08/0x09 (red LED), major faults 0x0A-0x0F (a reset — a rising edge on rACT — is needed).
 """
 
 from __future__ import annotations
@@ -37,19 +44,29 @@ class ActivationStatus(IntEnum):
 FAULTS: dict[int, str] = {
     0x00: "no fault",
     0x05: "action delayed: activation (re-activation) must complete first",
-    0x06: "action delayed: activation must complete first",
     0x07: "the activation bit must be set before an action",
-    0x08: "maximum operating temperature exceeded, wait for cool-down",
+    0x08: "maximum operating temperature exceeded (85 C inside): let it cool below 80 C",
     0x09: "no communication for at least 1 second",
-    0x0A: "under minimum operating voltage",
+    0x0A: "under minimum operating voltage: check the 24 V supply",
     0x0B: "automatic release in progress",
-    0x0C: "internal fault, contact support",
+    0x0C: "internal fault, contact Robotiq support",
     0x0D: "activation fault: check that nothing obstructs the fingers",
-    0x0E: "overcurrent triggered",
+    0x0E: "overcurrent triggered: the fingers are jammed or overloaded",
     0x0F: "automatic release completed",
 }
-# Faults that are warnings (the gripper still works) rather than errors.
-MINOR_FAULTS = {0x05, 0x06, 0x07}
+# kFLT, the optional Robotiq controller's own fault (high nibble of the fault byte).
+CONTROLLER_FAULTS: dict[int, str] = {
+    0x04: "controller: 24 V not detected",
+    0x05: "controller: no gripper detected",
+    0x09: "controller: communication not ready (booting?)",
+    0x0C: "controller: emergency stop triggered",
+    0x0E: "controller: overcurrent protection triggered",
+}
+# Priority faults: the action waits (0x05) or is ignored (0x07) — the caller's own checks say
+# more. 0x09 means the gripper saw a gap of >= 1 s in the polling; a reply to our read proves the
+# line works again, so it is reported in the status but does not fail a command.
+NON_BLOCKING_FAULTS = {0x05, 0x07, 0x09}
+MAJOR_FAULTS = set(range(0x0A, 0x10))
 
 
 @dataclass(frozen=True)
@@ -86,6 +103,7 @@ class Status:
     position_request: int  # gPR
     position: int  # gPO
     current: int  # gCU
+    controller_fault: int = 0  # kFLT
 
     @classmethod
     def from_registers(cls, regs: list[int]) -> "Status":
@@ -93,19 +111,34 @@ class Status:
         return cls(activated=bool(b0 & 1), going=bool(b0 & 8),
                    activation=ActivationStatus((b0 >> 4) & 3), object=ObjectStatus((b0 >> 6) & 3),
                    fault=(regs[1] >> 8) & 0x0F, position_request=regs[1] & 0xFF,
-                   position=(regs[2] >> 8) & 0xFF, current=regs[2] & 0xFF)
+                   position=(regs[2] >> 8) & 0xFF, current=regs[2] & 0xFF,
+                   controller_fault=(regs[1] >> 12) & 0x0F)
 
     def registers(self) -> list[int]:
         b0 = (int(self.activated) | int(self.going) << 3 | int(self.activation) << 4
               | int(self.object) << 6)
-        return [b0 << 8, ((self.fault & 0x0F) << 8) | self.position_request,
+        fault = (self.controller_fault & 0x0F) << 4 | (self.fault & 0x0F)
+        return [b0 << 8, (fault << 8) | self.position_request,
                 (self.position << 8) | self.current]
 
     @property
     def fault_message(self) -> str | None:
-        if self.fault == 0:
-            return None
-        return f"gripper fault 0x{self.fault:02X}: {FAULTS.get(self.fault, 'unknown fault code')}"
+        parts = []
+        if self.fault:
+            text = f"gripper fault 0x{self.fault:02X}: {FAULTS.get(self.fault, 'unknown fault code')}"
+            if self.fault in MAJOR_FAULTS:
+                text += " (cleared only by re-activating the gripper once the cause is fixed)"
+            parts.append(text)
+        if self.controller_fault:
+            parts.append(f"kFLT 0x{self.controller_fault:X}: "
+                         f"{CONTROLLER_FAULTS.get(self.controller_fault, 'unknown controller fault')}")
+        return "; ".join(parts) or None
+
+    @property
+    def blocking_fault(self) -> bool:
+        """A fault that must fail the command (everything but the priority faults and 0x09)."""
+        return bool(self.controller_fault) or (bool(self.fault)
+                                               and self.fault not in NON_BLOCKING_FAULTS)
 
 
 @dataclass(frozen=True)
