@@ -122,13 +122,25 @@ def test_missing_folder_and_yaml(tmp_path):
         load_dataset(tmp_path / "empty")
 
 
-def test_too_few_records(tmp_path, synth):
+def test_too_few_records(tmp_path, synth, capsys):
     recs, truth = synth
     write_dataset(tmp_path / "few", [recs[0], recs[1], recs[12]], truth["sphere_radius"])
     ds = load_dataset(tmp_path / "few")
     with pytest.raises(CalibrationError, match="usable translation-phase records, need at least 3"):
         calibrate_seed(ds)
     assert main(["calibrate", "sensor-tcp", str(tmp_path / "few"), "--method", "seed"]) == 1
+    assert f"{tmp_path / 'few' / 'dataset.yaml'}: seed method: 2 usable" in capsys.readouterr().err
+    # a profile that shows no sphere is named with its line and why it was skipped
+    (tmp_path / "few" / "profiles" / "001.csv").write_text(
+        "x,z\n" + "\n".join(f"{x * 1e-3:.4f},0.15" for x in range(-30, 30)) + "\n")
+    rc = main(["calibrate", "sensor-tcp", str(tmp_path / "few"), "--method", "seed"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "1 usable translation-phase records" in err
+    assert f"{tmp_path / 'few' / 'dataset.yaml'}:6: skipped, " in err
+    # the joint method needs 3 records at least and says so, naming the file
+    write_dataset(tmp_path / "two", [recs[0], recs[12]], truth["sphere_radius"])
+    assert main(["calibrate", "sensor-tcp", str(tmp_path / "two")]) == 1
+    assert f"{tmp_path / 'two' / 'dataset.yaml'}: 2 records, need at least 3" in capsys.readouterr().err
 
 
 def test_parallel_moves_in_translation_phase(tmp_path):
@@ -175,3 +187,39 @@ def test_help_runs(capsys):
         main(["calibrate", "sensor-tcp", "--help"])
     assert e.value.code == 0
     assert "dataset.yaml" in capsys.readouterr().out
+
+
+def test_malformed_files_name_file_line_and_what(dataset, capsys):
+    """YAML syntax, a typo'd key, an absolute or folder profile path, a CSV in millimetres: each
+    is one line FILE:LINE:COL: what, exit code 2, before anything is computed."""
+    y = dataset / "dataset.yaml"
+    good = y.read_text()
+
+    def err_of(text: str) -> str:
+        y.write_text(text)
+        assert main(["calibrate", "sensor-tcp", str(dataset), "--json"]) == 2
+        out = capsys.readouterr()
+        assert out.out == ""
+        return out.err
+
+    lines = good.splitlines()
+    assert lines[4] == "  profile: profiles/000.csv"
+    bad = lines.copy()
+    bad[4] = "  profile: [profiles/000.csv"
+    e = err_of("\n".join(bad) + "\n")
+    assert e.startswith(f"aimm: error: {y}:") and "YAML syntax" in e
+    assert "typo for flange_pose" in err_of(good.replace("flange_pose", "flange_pos", 1))
+    assert f"{y}:4:" in err_of(good.replace("flange_pose", "flange_pos", 1))
+    e = err_of(good.replace("records:", "recods:"))
+    assert f"{y}:2:1: missing key records (a list) (is 'recods' a typo for records?)" in e
+    e = err_of(good.replace("profile: profiles/000.csv", f"profile: {dataset / 'profiles/000.csv'}"))
+    assert f"{y}:5:" in e and "absolute path" in e
+    assert "is a folder, not a CSV file" in err_of(good.replace("profile: profiles/000.csv",
+                                                                 "profile: profiles"))
+    y.write_text(good)
+    p = dataset / "profiles" / "002.csv"
+    rows = p.read_text().splitlines()
+    rows[7] = "12.5,130.1"  # one row typed in millimetres
+    p.write_text("\n".join(rows) + "\n")
+    assert main(["calibrate", "sensor-tcp", str(dataset)]) == 2
+    assert f"{p}:8:1: values up to 130.1 look like millimetres" in capsys.readouterr().err

@@ -102,11 +102,19 @@ def _errors(out: dict) -> tuple[float, float]:
     return dt, math.degrees(dr)
 
 
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    root = tmp_path_factory.mktemp("handmade")
+    for seed in (0, 1):
+        _write_dataset(root / f"ds{seed}", seed)
+    return root
+
+
 @pytest.mark.parametrize("seed", [0, 1])
-def test_hand_written_dataset_paper_protocol(tmp_path, capsys, seed):
+def test_hand_written_dataset_paper_protocol(folders, capsys, seed):
     # seed 1 once made the seed method pick a mixed rotation-phase sign assignment (58 mm off)
-    _write_dataset(tmp_path / "ds", seed)
-    seed_out, joint_out = _run(capsys, tmp_path / "ds", "seed"), _run(capsys, tmp_path / "ds", "joint")
+    ds = folders / f"ds{seed}"
+    seed_out, joint_out = _run(capsys, ds, "seed"), _run(capsys, ds, "joint")
     for out in (seed_out, joint_out):
         assert out["records_used"] == 24 and out["rms_m"] < 20e-6
         assert np.asarray(out["T_flange_sensor"]).shape == (4, 4)
@@ -123,3 +131,23 @@ def test_hand_written_dataset_paper_protocol(tmp_path, capsys, seed):
     assert np.linalg.norm(c - C_TRUE) < 0.3e-3
     # every point off the sphere (table, strays, missing cells) is out of the inliers
     assert all(r["inliers"] < r["points"] for r in joint_out["per_record"])
+
+
+@pytest.mark.parametrize("method", ["seed", "joint"])
+@pytest.mark.parametrize("radius", [0.0125, 0.0129])
+def test_radius_off_by_0_2_mm_is_refused_by_both_methods(folders, tmp_path, capsys, method,
+                                                         radius):
+    """Every circle still fits a 12.9 mm ball (and a 12.5 mm one for most profiles), so only a
+    free-radius re-fit shows it; the seed method used to return a TCP with mm residuals."""
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(folders / "ds0", ds)
+    y = ds / "dataset.yaml"
+    y.write_text(y.read_text().replace(f"sphere_radius: {R_BALL}", f"sphere_radius: {radius}"))
+    rc = main(["calibrate", "sensor-tcp", str(ds), "--method", method, "--json"])
+    err = capsys.readouterr().err
+    n = len(y.read_text().splitlines())
+    assert rc == 1
+    assert f"{y}:{n}: sphere_radius {radius * 1e3:.3f} mm does not fit" in err
+    assert "sphere of 12.70" in err  # the radius the profiles do fit, from the clean arcs

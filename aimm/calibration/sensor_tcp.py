@@ -42,7 +42,8 @@ from aimm.geometry.transforms import (
 )
 
 __all__ = [
-    "SensorTcpResult", "CircleObservation", "calibrate", "calibrate_seed", "calibrate_joint",
+    "SensorTcpResult", "CircleObservation", "SphereRadiusError", "calibrate", "calibrate_seed",
+    "calibrate_joint",
     "observe_circles", "point_residuals", "METHODS",
 ]
 
@@ -148,15 +149,45 @@ def _radius(ds: ProfileDataset) -> float:
     return ds.sphere_radius
 
 
+class SphereRadiusError(CalibrationError):
+    """The dataset's sphere_radius contradicts the profiles."""
+
+
 def _check_radius_fits(ds: ProfileDataset, obs: list[CircleObservation]) -> None:
     too_big = [o for o in obs if o.reason.startswith("circle radius")]
     fitted = [o for o in obs if o.fit is not None]
     if fitted and len(too_big) * 2 > len(fitted):
         rmax = max(o.fit.radius for o in too_big)
-        raise CalibrationError(
+        raise SphereRadiusError(
             f"{ds.where_radius()}: sphere_radius {ds.sphere_radius * 1e3:.3f} mm does not fit the "
             f"data: {len(too_big)} of {len(fitted)} profiles are arcs of larger circles (up to "
             f"{rmax * 1e3:.3f} mm); is the radius (metres) right?")
+
+
+RADIUS_TOLERANCE = 50e-6  # m: free-radius fits of good data stay within ~15 um
+
+
+def _check_radius_free(ds: ProfileDataset, st: "_Stack", R: float, R_X: np.ndarray,
+                       t: np.ndarray, c: np.ndarray) -> float:
+    """Re-solve with the radius free; a certified radius that the profiles contradict is an error.
+
+    Why: a radius slightly too large still lets every circle fit, and a wrong radius biases the
+    whole calibration silently (the seed's residuals grow to millimetres, the joint's bend the
+    pose), so both methods run this test. Returns the free-fit radius.
+    """
+    _, _, _, R_free, rr = _joint_solve(st, R, R_X, t, c, "linear", 1.0, fit_radius=True,
+                                       max_nfev=30)
+    JtJ = rr.jac.T @ rr.jac
+    try:
+        s2 = float(rr.fun @ rr.fun) / max(len(rr.fun) - 10, 1)
+        sd = math.sqrt(max(np.linalg.inv(JtJ)[9, 9] * s2, 0.0))
+    except np.linalg.LinAlgError:
+        sd = float("inf")
+    if abs(R_free - R) > max(RADIUS_TOLERANCE, 6 * sd):
+        raise SphereRadiusError(
+            f"{ds.where_radius()}: sphere_radius {R * 1e3:.3f} mm does not fit the profiles: "
+            f"they fit a sphere of {R_free * 1e3:.3f} mm; is the radius (metres) right?")
+    return float(R_free)
 
 
 def point_residuals(T_fs: np.ndarray, c: np.ndarray, R: float, rec: ProfileRecord) -> np.ndarray:
@@ -260,11 +291,22 @@ def _assign_rotation_signs(obs: list[CircleObservation], R_X: np.ndarray,
                key=lambda r: r[3])
 
 
-def _check_translation_phase(ds: ProfileDataset, obs: list[CircleObservation]) -> None:
+def _too_few(ds: ProfileDataset, phase: str, obs: list[CircleObservation],
+             obs_all: list[CircleObservation], hint: str) -> CalibrationError:
+    """'N usable records' naming the dataset file and each skipped record's line and reason."""
+    skipped = [o for o in obs_all if o.record.phase == phase and not o.ok]
+    where = f"{ds.yaml_path}: " if ds.yaml_path is not None else ""
+    why = "".join(f"; {ds.where(o.record)}: skipped, {o.reason}" for o in skipped[:5])
+    return CalibrationError(
+        f"{where}seed method: {len(obs)} usable {phase}-phase records, need at least "
+        f"{MIN_SEED_RECORDS} ({hint}){why}")
+
+
+def _check_translation_phase(ds: ProfileDataset, obs: list[CircleObservation],
+                             obs_all: list[CircleObservation]) -> None:
     if len(obs) < MIN_SEED_RECORDS:
-        raise CalibrationError(
-            f"seed method: {len(obs)} usable translation-phase records, need at least "
-            f"{MIN_SEED_RECORDS} (the paper uses more; 10-15 is a good number)")
+        raise _too_few(ds, "translation", obs, obs_all, "the paper uses more; 10-15 is a good "
+                                                        "number")
     R0 = obs[0].record.T_base_flange[:3, :3]
     for o in obs[1:]:
         ang = rotation_angle(R0.T @ o.record.T_base_flange[:3, :3])
@@ -286,11 +328,11 @@ def _check_translation_phase(ds: ProfileDataset, obs: list[CircleObservation]) -
             "about the move direction cannot be found; move in at least two directions")
 
 
-def _check_rotation_phase(ds: ProfileDataset, obs: list[CircleObservation]) -> None:
+def _check_rotation_phase(ds: ProfileDataset, obs: list[CircleObservation],
+                          obs_all: list[CircleObservation]) -> None:
     if len(obs) < MIN_SEED_RECORDS:
-        raise CalibrationError(
-            f"seed method: {len(obs)} usable rotation-phase records, need at least "
-            f"{MIN_SEED_RECORDS}")
+        raise _too_few(ds, "rotation", obs, obs_all, "10-15 rotated 10-30 deg about two axes is "
+                                                     "a good number")
     Rs = [o.record.T_base_flange[:3, :3] for o in obs]
     M = np.vstack([Rs[i] - Rs[i + 1] for i in range(len(Rs) - 1)])
     sv = np.linalg.svd(M, compute_uv=False)
@@ -304,8 +346,8 @@ def _check_rotation_phase(ds: ProfileDataset, obs: list[CircleObservation]) -> N
             "sensor offset along that axis cannot be found; rotate about at least two axes")
 
 
-def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] | None = None
-                   ) -> SensorTcpResult:
+def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] | None = None,
+                   check_radius: bool = True) -> SensorTcpResult:
     """The paper's two-phase method (see module docstring)."""
     R = _radius(ds)
     obs_all = observations if observations is not None else observe_circles(ds)
@@ -318,8 +360,8 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
             f"(dataset has {len(ds.by_phase('translation'))} translation and "
             f"{len(ds.by_phase('rotation'))} rotation records); use --method joint for "
             "other poses")
-    _check_translation_phase(ds, trans)
-    _check_rotation_phase(ds, rot)
+    _check_translation_phase(ds, trans, obs_all)
+    _check_rotation_phase(ds, rot, obs_all)
 
     # --- rotation from the translation phase (eq. 8-11)
     R_f = orthonormalize(np.mean([o.record.T_base_flange[:3, :3] for o in trans], axis=0))
@@ -354,6 +396,9 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
     candidates.sort(key=lambda x: x[0])
     score, centre_rms, rms_rot, g, R_X, t_X, c, used = candidates[0]
     T_fs = make_T(R_X, t_X)
+    if check_radius:
+        _check_radius_free(ds, _stack([o.record for o, _ in used], [o.fit.inliers for o, _ in used]),
+                           R, R_X, t_X, c)
     warnings = _geometry_warnings(obs_all, R)
     per, rms, npts = _per_record(ds, T_fs, c, R, [o for o, _ in used], obs_all)
     return SensorTcpResult(
@@ -638,8 +683,9 @@ def _auto_starts(ds: ProfileDataset, obs: list[CircleObservation], n_best: int =
     """
     good = [o for o in obs if o.ok]
     if len(good) < MIN_JOINT_RECORDS:
-        raise CalibrationError(f"{len(good)} usable profiles (need at least {MIN_JOINT_RECORDS} "
-                               "profiles with a clear arc of the sphere)")
+        skipped = "".join([f"; {ds.where(o.record)}: {o.reason}" for o in obs if not o.ok][:5])
+        raise CalibrationError(f"{ds.yaml_path or 'dataset'}: {len(good)} usable profiles (need at "
+                               f"least {MIN_JOINT_RECORDS} with a clear arc of the sphere){skipped}")
     from scipy.spatial.transform import Rotation
 
     cands = list(Rotation.create_group("O").as_matrix())
@@ -707,8 +753,9 @@ def calibrate_joint(ds: ProfileDataset, *, seed: SensorTcpResult | None = None,
         else observe_circles(ds)
     _check_radius_fits(ds, obs)
     if len(ds.records) < MIN_JOINT_RECORDS:
-        raise CalibrationError(f"{len(ds.records)} records: need at least {MIN_JOINT_RECORDS} "
-                               "profiles (15-30 at varied poses is a good number)")
+        raise CalibrationError(f"{ds.yaml_path or 'dataset'}: {len(ds.records)} records, need at "
+                               f"least {MIN_JOINT_RECORDS} profiles (15-30 at varied poses is a "
+                               "good number)")
     R0 = ds.records[0].T_base_flange[:3, :3]
     spread = max(rotation_angle(R0.T @ r.T_base_flange[:3, :3]) for r in ds.records)
     if spread < math.radians(2.0):
@@ -721,7 +768,9 @@ def calibrate_joint(ds: ProfileDataset, *, seed: SensorTcpResult | None = None,
     starts: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
     if seed is None:
         try:
-            seed = calibrate_seed(ds, observations=obs)
+            seed = calibrate_seed(ds, observations=obs, check_radius=check_radius)
+        except SphereRadiusError:
+            raise  # the circle inliers are clean: their verdict on the radius is the reliable one
         except CalibrationError as e:
             warnings.append(f"seed method not usable as a start ({e}); automatic start used")
     if seed is not None:
@@ -797,19 +846,7 @@ def calibrate_joint(ds: ProfileDataset, *, seed: SensorTcpResult | None = None,
         })
     T_fs = make_T(R_X, t)
     if check_radius:
-        _, _, _, R_free, rr = _joint_solve(st, R, R_X, t, c, "linear", 1.0, fit_radius=True,
-                                           max_nfev=10)
-        JtJ = rr.jac.T @ rr.jac
-        try:
-            s2 = float(rr.fun @ rr.fun) / max(len(rr.fun) - 10, 1)
-            sd = math.sqrt(max(np.linalg.inv(JtJ)[9, 9] * s2, 0.0))
-        except np.linalg.LinAlgError:
-            sd = float("inf")
-        unc["radius_free_fit_m"] = float(R_free)
-        if abs(R_free - R) > max(2e-4, 0.01 * R, 6 * sd):
-            raise CalibrationError(
-                f"{ds.where_radius()}: sphere_radius {R * 1e3:.3f} mm does not fit the profiles: "
-                f"they fit a sphere of {R_free * 1e3:.3f} mm; is the radius (metres) right?")
+        unc["radius_free_fit_m"] = _check_radius_free(ds, st, R, R_X, t, c)
     per, rms, npts = _per_record(ds, T_fs, c, R, [r for r, m in zip(recs, masks) if m.sum() > 0],
                                  obs, gate=gate)
     used = sum(1 for m in masks if m.sum() > 0)

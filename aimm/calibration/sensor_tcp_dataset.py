@@ -113,18 +113,22 @@ def load_profile_csv(path: str | Path) -> np.ndarray:
         raise InputFileError.at(path, f"header must name columns x and z (metres), got {lines[0]!r}",
                                 1, 1)
     ix, iz = header.index("x"), header.index("z")
-    body = [ln for ln in lines[1:] if ln.strip()]
+    numbers = [n for n, ln in enumerate(lines[1:], start=2) if ln.strip()]  # file line of each row
+    body = [lines[n - 1] for n in numbers]
     try:
         data = (np.loadtxt(body, delimiter=",", usecols=(ix, iz), dtype=float, ndmin=2)
                 if body else np.zeros((0, 2)))
     except ValueError:
         data = _parse_rows(path, lines, ix, iz)
     data = data.reshape(-1, 2)
-    data = data[np.all(np.isfinite(data), axis=1)]
-    if len(data) and np.abs(data).max() > 10.0:
-        raise InputFileError.at(path, f"values up to {np.abs(data).max():.1f} look like millimetres:"
-                                      " profile coordinates are metres", 2, 1)
-    return data
+    finite = np.all(np.isfinite(data), axis=1)
+    big = finite & (np.abs(np.where(np.isfinite(data), data, 0.0)).max(axis=1) > 10.0)
+    if big.any():
+        k = int(np.argmax(big))
+        raise InputFileError.at(path, f"values up to {np.abs(data[finite]).max():.1f} look like "
+                                      "millimetres: profile coordinates are metres",
+                                numbers[k], 1)
+    return data[finite]
 
 
 def _parse_rows(path: Path, lines: list[str], ix: int, iz: int) -> np.ndarray:
@@ -160,6 +164,17 @@ def write_profile_csv(path: str | Path, points: np.ndarray) -> None:
 
 
 # ------------------------------------------------------------------------------------ YAML
+
+
+def _missing(ypath: str, container: LocDict, key: str, msg: str) -> Problem:
+    """A missing key; pointed at a key spelled almost like it if there is one (a typo)."""
+    import difflib
+
+    near = difflib.get_close_matches(key, [str(k) for k in container], n=1, cutoff=0.75)
+    if near:
+        line, col = container.loc_of(near[0])
+        return Problem(ypath, line, col, f"{msg} (is {near[0]!r} a typo for {key}?)")
+    return Problem(ypath, container.loc[0], container.loc[1], msg)
 
 
 def _num(v: Any) -> bool:
@@ -204,12 +219,11 @@ def load_dataset(path: str | Path, *, require_radius: bool = True,
         else:
             radius = float(r)
     elif require_radius:
-        problems.append(Problem(ypath, doc.loc[0], doc.loc[1],
-                                "missing key sphere_radius (metres)"))
+        problems.append(_missing(ypath, doc, "sphere_radius", "missing key sphere_radius (metres)"))
     records_node = doc.get("records")
     records: list[ProfileRecord] = []
     if "records" not in doc:
-        problems.append(Problem(ypath, doc.loc[0], doc.loc[1], "missing key records (a list)"))
+        problems.append(_missing(ypath, doc, "records", "missing key records (a list)"))
     elif not isinstance(records_node, LocList):
         problems.append(problem(ypath, doc, "records", "records must be a list of "
                                                        "{phase, flange_pose, profile}"))
@@ -225,7 +239,7 @@ def load_dataset(path: str | Path, *, require_radius: bool = True,
             ok = True
             for key in ("phase", "flange_pose", "profile"):
                 if key not in rec:
-                    problems.append(Problem(ypath, rec.loc[0], rec.loc[1], f"record {i}: missing key {key}"))
+                    problems.append(_missing(ypath, rec, key, f"record {i}: missing key {key}"))
                     ok = False
             phase = rec.get("phase")
             if "phase" in rec and phase not in phases:
@@ -258,9 +272,20 @@ def load_dataset(path: str | Path, *, require_radius: bool = True,
                                             f"record {i}: profile must be a CSV path relative to "
                                             "the dataset folder"))
                     ok = False
+                elif Path(prof).is_absolute():
+                    problems.append(problem(ypath, rec, "profile",
+                                            f"record {i}: profile {prof} is an absolute path: "
+                                            "paths are relative to the dataset folder (so the "
+                                            "folder can be moved or copied)"))
+                    ok = False
                 else:
                     ppath = folder / prof
-                    if not ppath.is_file():
+                    if ppath.is_dir():
+                        problems.append(problem(ypath, rec, "profile",
+                                                f"record {i}: profile {prof} is a folder, not a "
+                                                "CSV file"))
+                        ok = False
+                    elif not ppath.is_file():
                         problems.append(problem(ypath, rec, "profile",
                                                 f"record {i}: profile file not found: {ppath}"))
                         ok = False
