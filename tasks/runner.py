@@ -27,6 +27,7 @@ from aimm.errors import AimmError
 from skills.base import Skill, params_from_record
 from skills.context import SkillContext
 from skills.failures import Action, Category, SkillFailure, cancelled
+from tasks.report import print_report, report_from_log
 from tasks.runlog import RunLog, last_log, read_log, resume_point
 from tasks.schema import Block, Step, Task
 
@@ -111,7 +112,9 @@ class RunSummary:
                 "steps": [s.to_dict() for s in self.steps.values()],
                 "skills": self.by_skill(),
                 "failure": self.failure, "stopped_at": self.stopped_at, "log": self.log,
-                "problems": self.problems}
+                "problems": self.problems,
+                # calibrations, picks, QC results of the run, from its log (tasks/report.py)
+                "production": report_from_log(self.log)}
 
 
 class _Abort(Exception):
@@ -706,6 +709,7 @@ def print_summary(summary: RunSummary, console: Any = None) -> None:
             + (f"   stopped: {d['stopped']}" if d["stopped"] else "")
             + f"   total: {d['duration_s']:.2f} s")
     c.print(line)
+    print_report(d["production"], c)
     # soft_wrap: a FILE:LINE message stays on one line in pipes and logs (grep, editors)
     if summary.failure:
         f = summary.failure
