@@ -12,13 +12,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from aimm.taught import TaughtStore
 from primitives.cell import load_cell
 from skills import vision_pick as vp
 from skills.context import SkillContext
 from tasks.loader import load_task
-from tasks.runner import Runner
+from tasks.report import production_report, report_lines
+from tasks.runner import Runner, print_summary
 
 TASK = Path(__file__).resolve().parents[1] / "tasks" / "examples" / "station_demo.yaml"
 
@@ -51,6 +53,24 @@ def test_station_demo_by_sim_truth(tmp_path, seed):
         assert qc["status"] == "pass"
         started = [e for e in events if e["event"] == "vision_connected"][0]["started"]
         assert started and started["pid"] > 0  # a separate server process
+        # the production report: calibration residuals, picks with their sim-truth error, QC
+        rep = summary.to_dict()["production"]
+        cal = rep["calibrations"][0]
+        assert cal["frame"] == "qr_station_a" and cal["method"] == "robust"
+        assert 0 < cal["plane_rms_mm"] < 3 and cal["inlier_fraction"] > 0.9
+        assert cal["sim_truth"]["origin_mm"] < 3.0 and cal["sim_truth"]["rotation_deg"] < 0.5
+        assert [p["step"] for p in rep["picks"]] == ["pick_cap_1", "pick_cap_2"]
+        truth_caps = {o.name for o in w.scene.with_tag("rotor_cap")}
+        for p in rep["picks"]:
+            assert p["true_object"] in truth_caps and p["true_object"] in in_tray
+            assert 0 <= p["error_mm"] < 2.0
+        assert rep["qc"][0]["test"] == "caps_in_tray" and rep["qc"][0]["measurements"]["count"] >= 2
+        buf = io.StringIO()
+        print_summary(summary, Console(file=buf, width=100, color_system=None))
+        text = buf.getvalue()
+        assert "cycle time:" in text and "production report:" in text
+        assert "calibration qr_station_a" in text and "plane RMS" in text
+        assert "picks: 2, position error (sim truth)" in text and "caps_in_tray pass" in text
     finally:
         cell.close()
         vp._stop_started()
@@ -79,3 +99,26 @@ def test_vision_connect_replaces_a_server_without_the_jobs(tmp_path):
         cell.close()
         other.stop()
         vp._stop_started()
+
+
+def test_production_report_counts_attempts_and_failed_qc():
+    """A QC that fails once and passes on the retry: both results, the attempt numbers, the
+    failed attempt; a real cell's events (no sim truth) give no error figures."""
+    ev = [{"event": "step_start", "id": "pick", "skill": "vision_pick"},
+          {"event": "vision_pick", "object": "cap", "frame": "base", "point_frame": [0.3, -0.5, 0.01],
+           "images": 2, "score": 0.9, "sim_truth": None},
+          {"event": "step_end", "id": "pick", "outcome": "ok"},
+          {"event": "step_start", "id": "qc", "skill": "quality_control"},
+          {"event": "qc", "test": "t1", "status": "fail", "measurements": {"count": 1}},
+          {"event": "attempt_failed", "id": "qc", "attempt": 1, "code": "qc.failed",
+           "message": "QC test 't1' failed"},
+          {"event": "qc", "test": "t1", "status": "pass", "measurements": {"count": 2}},
+          {"event": "step_end", "id": "qc", "outcome": "ok"}]
+    rep = production_report(ev)
+    assert [(q["status"], q["attempt"]) for q in rep["qc"]] == [("fail", 1), ("pass", 2)]
+    t = rep["totals"]
+    assert t["qc_pass"] == 1 and t["qc_fail"] == 1 and t["failed_attempts"] == 1
+    assert t["picks"] == 1 and t["picks_with_truth"] == 0 and t["pick_error_mm_mean"] is None
+    text = "\n".join(report_lines(rep))
+    assert "quality control: 1 pass, 1 fail" in text and "(attempt 2)" in text
+    assert "error" not in text.split("quality control")[0]  # no truth, no pick error shown
