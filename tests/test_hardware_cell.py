@@ -53,6 +53,40 @@ def test_check_cell_reports_every_device(hw_cell):
     assert rows["gripper"]["ok"] and rows["gripper"]["details"]["model"] == "2F-85"
 
 
+def test_check_cell_prints_a_table_and_names_what_is_missing(hw_cell, tmp_path, capsys):
+    from primitives.visca.emulator import ViscaEmulator
+
+    cell, _, _ = hw_cell
+    pty = PtyPair(tmp_path / "v")
+    emu = ViscaEmulator(pty.a).start()
+    try:
+        (tmp_path / "zt.yaml").write_text("""\
+zoom_table:
+  entries:
+    - zoom: 0
+      camera_info: {image_width: 64, image_height: 48,
+                    camera_matrix: {rows: 3, cols: 3, data: [50, 0, 32, 0, 50, 24, 0, 0, 1]},
+                    distortion_model: plumb_bob, distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}}
+""")
+        text = cell.read_text() + f"""\
+  zoom: {{kind: zoom_camera, backend: visca, port: {pty.b}, zoom_table: zt.yaml, mount: base,
+         pose: [0, 0, 1, 0, 0, 0]}}
+  rgbd: {{kind: rgbd, backend: replay, folder: no-such-recording, mount: base, pose: [0, 0, 1, 0, 0, 0]}}
+"""
+        cell.write_text(text)
+        code = main(["check-cell", str(cell)])
+        out, err = capsys.readouterr()
+    finally:
+        emu.stop()
+        pty.close()
+    assert code == 1
+    for expected in ("arm", "ur-double", "ur_rtde 1.", "gripper", "robotiq", "pymodbus 3.",
+                     "zoom", "visca", "model 0x0467", "rgbd", "no answer"):
+        assert expected in out, expected
+    assert "1 device(s) did not answer: rgbd" in err and "camera_info.yaml" in err
+    assert "\n" not in err.strip()  # one line
+
+
 def test_check_cell_names_a_missing_device(tmp_path, capsys):
     cell = tmp_path / "bad.yaml"
     cell.write_text(f"name: bad\ndevices:\n  gripper: {{kind: gripper, backend: robotiq, "
@@ -74,7 +108,7 @@ def test_demo_task_runs_unchanged_on_ur_and_robotiq(hw_cell, capsys, tmp_path):
 
 
 def test_protective_stop_mid_pick_ends_task_with_safety_message(hw_cell, capsys, tmp_path):
-    cell, robot, _ = hw_cell
+    cell, robot, emu = hw_cell
     # home, approach and descent go through; the stop hits the retreat with the cap in the gripper
     robot.protective_stop_after = 3
     code, summary = run_json(capsys, "run", str(TASK), "--cell", str(cell), "--json",
@@ -87,6 +121,10 @@ def test_protective_stop_mid_pick_ends_task_with_safety_message(hw_cell, capsys,
     assert len(robot.motions) == 4 and robot.motions[-1][0] == "moveL"
     assert summary["stopped_at"] == "cap1_pick"
     assert not any(c[0] == "unlockProtectiveStop" for c in robot.calls)
+    # nor did the gripper move after the stop (no release of the part onto whatever was hit)
+    assert robot.stopped_at is not None
+    assert emu.writes and all(t < robot.stopped_at for t, _ in emu.writes)
+    assert emu.writes[-1][1].go and emu.writes[-1][1].position > 0  # last command: the grasp
 
 
 def test_teach_with_the_tool_button_on_the_ur_backend(hw_cell, capsys, tmp_path):

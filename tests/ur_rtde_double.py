@@ -166,6 +166,7 @@ class FakeRobot:
         self.motion_duration = 0.0  # s an asynchronous motion takes
         self.program_running = True  # the RTDE control script; a protective stop aborts it
         self.tool_outputs = [False, False]
+        self.stopped_at: float | None = None  # time.monotonic() of a scripted protective stop
         self._progress = -1  # ur_rtde toggles -1/-2 between consecutive async operations
         self._busy_until = 0.0
 
@@ -191,6 +192,7 @@ class FakeRobot:
         return self.connected and self.program_running and not self.safety_bits & 0b11111111100
 
     def protective_stop(self) -> None:
+        self.stopped_at = time.monotonic()
         self.safety_bits = 1 << 2
         self.program_running = False  # the controller aborts the RTDE control script
 

@@ -39,6 +39,7 @@ class GripperEmulator:
         self.activation_time = 0.05  # s (a real one takes ~1-2 s, a full stroke; short for tests)
         self.inject: str | None = None  # "timeout" | "crc" | None
         self.requests = 0
+        self.writes: list[tuple[float, Command]] = []  # (time.monotonic(), command) per FC16
         self._lock = threading.Lock()
         self._cmd = Command(activate=False)
         self._activated_at: float | None = None
@@ -98,6 +99,7 @@ class GripperEmulator:
         with self._lock:
             self._advance()
             cmd = Command.from_registers(regs)
+            self.writes.append((time.monotonic(), cmd))
             if not cmd.activate:
                 self._activated_at = None
                 if not self.fault_persists:

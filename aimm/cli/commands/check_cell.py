@@ -24,6 +24,25 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+# The libraries each backend talks through: printed with the device so a support question starts
+# from the exact stack (the device's own firmware/model ids come from its describe()).
+_LIBRARIES = {"ur": ("ur_rtde",), "robotiq": ("pymodbus", "pyserial"), "visca": ("pyserial", "opencv-python-headless"),
+              "realsense": ("pyrealsense2",), "openni": ("openni",), "replay": ("opencv-python-headless",)}
+_DEVICE_VERSION_KEYS = ("model", "vendor", "rom", "firmware", "serial")
+
+
+def _versions(backend: str, info: dict) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    parts = [f"{k} {info[k]}" for k in _DEVICE_VERSION_KEYS if info.get(k) is not None]
+    for lib in _LIBRARIES.get(backend.split("-")[0], ("aimm",)):
+        try:
+            parts.append(f"{lib} {version(lib)}")
+        except PackageNotFoundError:
+            parts.append(f"{lib} missing")
+    return ", ".join(parts)
+
+
 def check(path: str, seed: int | None = None) -> list[dict]:
     from aimm.cell import parse_cell
     from primitives import backends
@@ -41,11 +60,13 @@ def check(path: str, seed: int | None = None) -> list[dict]:
     rows: dict[str, dict] = {}
     try:
         for d in sorted(spec.devices.values(), key=lambda d: _ORDER.get(d.kind, 9)):
-            row = {"device": d.name, "kind": d.kind, "backend": d.backend}
+            row = {"device": d.name, "kind": d.kind, "backend": d.backend,
+                   "versions": _versions(d.backend, {})}
             try:
                 dev = backends.resolve(d.kind, d.backend)(d.config, replace(ctx, device=d, devices=built))
                 info = dev.describe()
                 built[d.name] = dev
+                row["versions"] = _versions(d.backend, info)
                 state = str(info.get("state", "ok"))
                 # Backends put an "error" key in describe() when the device did not answer right.
                 row.update(ok=not info.get("error"), state=state, details={k: v for k, v in info.items()
@@ -75,14 +96,15 @@ def run(args: argparse.Namespace) -> int:
         from rich.table import Table
 
         t = Table(title=f"cell {args.cell}")
-        for col in ("device", "kind", "backend", "state", "details"):
-            t.add_column(col)
+        for col in ("device", "kind", "backend", "state", "versions", "details"):
+            t.add_column(col, overflow="fold")
         for r in rows:
-            details = r.get("error") or ", ".join(f"{k}={v}" for k, v in r.get("details", {}).items())
+            details = r.get("error") or ", ".join(f"{k}={v}" for k, v in r.get("details", {}).items()
+                                                  if k not in _DEVICE_VERSION_KEYS)
             style = "green" if r["ok"] else "red"
             t.add_row(r["device"], r["kind"], r["backend"], f"[{style}]{r['state']}[/{style}]",
-                      details[:80])
-        Console().print(t)
+                      r["versions"], details[:160])
+        Console(width=max(Console().width, 140)).print(t)
     missing = [r["device"] for r in rows if not r["ok"]]
     if missing:
         return fail(f"{len(missing)} device(s) did not answer: "
