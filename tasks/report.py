@@ -30,6 +30,19 @@ _QR_RESIDUALS = (
 )
 
 
+#: how each residual reads in the printed report (in this order)
+_RESIDUAL_TEXT = (
+    ("plane_rms_mm", "plane RMS {:.2f} mm"),
+    ("inlier_fraction", "inliers {:.0%}"),
+    ("size_error", "code side {:+.2%}"),
+    ("corner_rms_mm", "corner fit {:.2f} mm"),
+    ("reprojection_rms_px", "reprojection {:.2f} px"),
+    ("axes_angle_deg", "axes angle {:.2f} deg"),
+    ("shift_from_taught_mm", "frame moved {:.1f} mm since teach"),
+    ("compute_ms", "{:.0f} ms"),
+)
+
+
 def _num(v: Any) -> float | None:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
@@ -136,25 +149,9 @@ def report_lines(rep: dict[str, Any]) -> list[str]:
         bits = [f"{c['method']}", f"{c['frames_used']} frame(s)" if c.get("frames_used") else None]
         head = (f"calibration {c['frame']} from QR {c['text']!r} ("
                 + ", ".join(b for b in bits if b) + f") at step {c['step']}")
-        r = []
-        if "plane_rms_mm" in c:
-            r.append(f"plane RMS {c['plane_rms_mm']:.2f} mm"
-                     + (f" (noise model {c['plane_sigma_expected_mm']:.2f})"
-                        if "plane_sigma_expected_mm" in c else ""))
-        if "inlier_fraction" in c:
-            r.append(f"inliers {c['inlier_fraction'] * 100:.0f}%")
-        if "size_error" in c:
-            r.append(f"code side {c['size_error'] * 100:+.2f}%")
-        if "corner_rms_mm" in c:
-            r.append(f"corner fit {c['corner_rms_mm']:.2f} mm")
-        if "reprojection_rms_px" in c:
-            r.append(f"reprojection {c['reprojection_rms_px']:.2f} px")
-        if "axes_angle_deg" in c:
-            r.append(f"axes angle {c['axes_angle_deg']:.2f} deg")
-        if "shift_from_taught_mm" in c:
-            r.append(f"frame moved {c['shift_from_taught_mm']:.1f} mm since teach")
-        if "compute_ms" in c:
-            r.append(f"{c['compute_ms']:.0f} ms")
+        r = [fmt.format(c[key]) for key, fmt in _RESIDUAL_TEXT if key in c]
+        if "plane_sigma_expected_mm" in c and r and "plane_rms_mm" in c:
+            r[0] += f" (noise model {c['plane_sigma_expected_mm']:.2f})"
         lines.append(head)
         lines.append("  residuals: " + ", ".join(r))
         if "sim_truth" in c:
