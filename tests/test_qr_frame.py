@@ -169,3 +169,22 @@ def test_cli_failures_exit_nonzero_with_one_line(tmp_path, views):
     cv2.imwrite(str(bad), np.zeros((960, 1280), np.uint8))
     p = subprocess.run(base + ["--depth", str(bad)], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "uint16" in p.stderr
+
+
+def test_seed_reads_depth_at_exactly_zbars_corner_pixels(views):
+    """Table 3: 'at the location of the corner' = zbar's own integer corner pixels. Depth only
+    there (everything else 0): the seed must find all four, and its result is the mean of them."""
+    from aimm.vision.qr import _decode_zbar, to_gray
+
+    T, colors, depths = views[0]
+    pts = [c for t, c in _decode_zbar(to_gray(colors[0])) if t == TEXT][0] + 0.5  # zbar's ints
+    assert np.allclose(pts, np.round(pts))
+    only = []
+    for d in depths:
+        z = np.zeros_like(d)
+        for u, v in pts.astype(int):
+            z[v, u] = d[v, u] if d[v, u] else 1100
+        only.append(z)
+    s = estimate_qr_frame(colors, only, INTR, SIZE, text=TEXT, method="seed")
+    assert s.residuals["corner_depth_samples"] == [3, 3, 3, 3]
+    assert pose_error(s.T_camera_qr, T)[0] < 0.05

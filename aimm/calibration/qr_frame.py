@@ -211,7 +211,9 @@ def _seed(colors, depths, K: CameraIntrinsics, code_size: float, text: str | Non
             last_err = e
     if det is None:
         raise last_err  # type: ignore[misc]
-    px = np.round(det.raw_corners).astype(int)  # the corner pixels zbar reports
+    # the corner pixels zbar reports: raw_corners are zbar's integers - 0.5 (pixel-centre
+    # convention); np.round would move every other one by a pixel (round half to even)
+    px = np.floor(det.raw_corners + 0.5).astype(int)
     h, w = depths[0].shape
     px[:, 0] = np.clip(px[:, 0], 0, w - 1)
     px[:, 1] = np.clip(px[:, 1], 0, h - 1)
