@@ -1,12 +1,14 @@
 """Intel RealSense backend: colour + depth aligned to colour, depth converted to uint16 mm.
 
 pyrealsense2 is an optional extra; importing this module without it is fine, constructing the
-camera says how to install it.
+camera says how to install it. Intrinsics are the factory calibration the device reports for the
+colour stream, unless the cell names a calibrated ``camera_info`` file.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,11 +28,13 @@ def _sdk():
 
 class RealSenseRGBDCamera(RGBDCamera):
     def __init__(self, *, width: int = 1280, height: int = 720, fps: int = 30,
-                 serial: str | None = None, name: str = "rgbd") -> None:
+                 serial: str | None = None, camera_info: str | None = None,
+                 name: str = "rgbd") -> None:
         rs = _sdk()
         self.name = name
         self._rs = rs
         self._pipe = rs.pipeline()
+        self._running = False
         cfg = rs.config()
         if serial:
             cfg.enable_device(serial)
@@ -39,17 +43,35 @@ class RealSenseRGBDCamera(RGBDCamera):
         try:
             profile = self._pipe.start(cfg)
         except RuntimeError as e:
-            raise DeviceError(f"RealSense camera did not start: {e}") from None
-        self._scale_mm = profile.get_device().first_depth_sensor().get_depth_scale() * 1000.0
+            raise DeviceError(f"RealSense camera did not start ({width}x{height} @ {fps} fps"
+                              f"{', serial ' + serial if serial else ''}): {e}") from None
+        self._running = True
+        dev = profile.get_device()
+        self._scale_mm = dev.first_depth_sensor().get_depth_scale() * 1000.0
+        self._info = {}
+        for key in ("name", "serial_number", "firmware_version"):
+            try:
+                self._info[key] = dev.get_info(getattr(rs.camera_info, key))
+            except (RuntimeError, AttributeError):
+                pass
         self._align = rs.align(rs.stream.color)
-        intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
-        K = np.array([[intr.fx, 0, intr.ppx], [0, intr.fy, intr.ppy], [0, 0, 1]])
-        self._cam = CameraIntrinsics(intr.width, intr.height, K, np.asarray(intr.coeffs[:5]), name)
+        if camera_info:
+            from aimm.camera_info import load_camera_info
+
+            self._cam = load_camera_info(camera_info)
+        else:
+            intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
+            K = np.array([[intr.fx, 0, intr.ppx], [0, intr.fy, intr.ppy], [0, 0, 1]])
+            self._cam = CameraIntrinsics(intr.width, intr.height, K, np.asarray(intr.coeffs[:5]), name)
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "RealSenseRGBDCamera":
+        info = config.get("camera_info")
+        base = getattr(ctx, "cell_path", None)
+        if info and base is not None and not Path(str(info)).is_absolute():
+            info = str(Path(base).parent / str(info))
         return cls(width=int(config.get("width", 1280)), height=int(config.get("height", 720)),
-                   fps=int(config.get("fps", 30)), serial=config.get("serial"),
+                   fps=int(config.get("fps", 30)), serial=config.get("serial"), camera_info=info,
                    name=str(config.get("name", "rgbd")))
 
     def intrinsics(self) -> CameraIntrinsics:
@@ -59,11 +81,22 @@ class RealSenseRGBDCamera(RGBDCamera):
         try:
             frames = self._align.process(self._pipe.wait_for_frames(2000))
         except RuntimeError as e:
-            raise DeviceError(f"RealSense: no frames ({e})") from None
-        color = np.asanyarray(frames.get_color_frame().get_data()).copy()
-        raw = np.asanyarray(frames.get_depth_frame().get_data()).astype(np.float64)
+            raise DeviceError(f"RealSense: no frames within 2 s ({e})") from None
+        cf, df = frames.get_color_frame(), frames.get_depth_frame()
+        if not cf or not df:
+            raise DeviceError("RealSense: a frame set without colour or depth")
+        color = np.asanyarray(cf.get_data()).copy()
+        raw = np.asanyarray(df.get_data()).astype(np.float64)
         depth = np.clip(np.round(raw * self._scale_mm), 0, 65535).astype(np.uint16)
         return RGBDFrame(color, depth, self._cam, time.time(), f"{self.name}_optical")
 
+    def describe(self) -> dict:
+        return {"name": self.name, "backend": "realsense", "state": "ok",
+                "model": self._info.get("name"), "serial": self._info.get("serial_number"),
+                "firmware": self._info.get("firmware_version"),
+                "resolution": [self._cam.width, self._cam.height]}
+
     def close(self) -> None:
-        self._pipe.stop()
+        if self._running:
+            self._running = False
+            self._pipe.stop()

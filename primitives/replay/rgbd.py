@@ -42,7 +42,12 @@ class ReplayRGBDCamera(RGBDCamera):
         if missing:
             raise InputFileError.at(self.folder, f"no depth image for {', '.join(missing[:3])}")
         ts = self.folder / "timestamps.yaml"
-        self._stamps = yaml.safe_load(ts.read_text()) if ts.exists() else None
+        self._stamps = None
+        if ts.exists():
+            try:
+                self._stamps = [float(t) for t in (yaml.safe_load(ts.read_text()) or [])]
+            except (yaml.YAMLError, TypeError, ValueError) as e:
+                raise InputFileError.at(ts, f"expected a list of capture times in s ({e})") from None
         self._index = 0
 
     @classmethod
@@ -91,8 +96,12 @@ def record_rgbd(camera: RGBDCamera, folder: str | Path, frames: int) -> Path:
     stamps = []
     for i in range(frames):
         f = camera.capture()
-        cv2.imwrite(str(folder / f"color_{i:04d}.png"), f.color)
-        cv2.imwrite(str(folder / f"depth_{i:04d}.png"), f.depth)
+        if f.depth.dtype != np.uint16:
+            raise DeviceError(f"frame {i}: depth must be uint16 millimetres, got {f.depth.dtype}")
+        for kind, img in (("color", f.color), ("depth", f.depth)):
+            path = folder / f"{kind}_{i:04d}.png"
+            if not cv2.imwrite(str(path), img):
+                raise DeviceError(f"could not write {path} (disk full or not writable?)")
         stamps.append(float(f.timestamp))
         if i == 0:
             save_camera_info(folder / "camera_info.yaml", f.intrinsics)
