@@ -223,3 +223,10 @@ def test_malformed_files_name_file_line_and_what(dataset, capsys):
     p.write_text("\n".join(rows) + "\n")
     assert main(["calibrate", "sensor-tcp", str(dataset)]) == 2
     assert f"{p}:8:1: values up to 130.1 look like millimetres" in capsys.readouterr().err
+
+
+def test_cli_method_choices_are_the_solver_methods():
+    from aimm.calibration.sensor_tcp import METHODS
+    from aimm.cli.calibrate import sensor_tcp as cli
+
+    assert cli.METHODS == METHODS

@@ -84,8 +84,7 @@ def scan_points_base(records: list[ProfileRecord], T_flange_sensor: np.ndarray) 
     return np.vstack(out)
 
 
-def _threshold(records: list[ProfileRecord]) -> float:
-    return 2e-4  # RANSAC band: well above profile noise + TCP error, well below shape sizes
+SCAN_THRESHOLD = 2e-4  # m, RANSAC band: well above profile noise + TCP error, below shape sizes
 
 
 def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
@@ -99,7 +98,7 @@ def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
     rr = None if nominal_radius is None else (0.8 * nominal_radius, 1.2 * nominal_radius)
     try:
         f = fit_sphere(P, radius=nominal_radius if fixed_radius else None, radius_range=rr,
-                       threshold=_threshold(records))
+                       threshold=SCAN_THRESHOLD)
     except FitError as e:
         raise CalibrationError(f"sphere fit failed: {e}") from None
     std_c = std_r = None
@@ -127,7 +126,7 @@ def measure_cylinder(records: list[ProfileRecord], T_flange_sensor: np.ndarray, 
         extent = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
         rr = (1e-3, 0.5 * extent)
     try:
-        f = fit_cylinder(P, radius_range=rr, threshold=_threshold(records))
+        f = fit_cylinder(P, radius_range=rr, threshold=SCAN_THRESHOLD)
     except FitError as e:
         raise CalibrationError(f"cylinder fit failed: {e}") from None
     return CylinderMeasurement(point=f.point, axis=f.axis, diameter=f.diameter, rms_m=f.rms,

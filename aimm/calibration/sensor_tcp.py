@@ -36,9 +36,12 @@ from scipy.optimize import least_squares
 
 from aimm.calibration.sensor_tcp_dataset import ProfileDataset, ProfileRecord
 from aimm.errors import CalibrationError
-from aimm.geometry.fit import CircleFit, FitError, fit_circle, robust_sigma
+from aimm.geometry.fit import (
+    CircleFit, FitError, fit_circle, robust_cost as _rho, robust_sigma,
+    robust_weights as _weights,
+)
 from aimm.geometry.transforms import (
-    T_to_ur, make_T, matrix_to_rotvec, orthonormalize, rotation_angle, rotvec_to_matrix,
+    T_to_ur, make_T, orthonormalize, rotation_angle, rotvec_to_matrix,
 )
 
 __all__ = [
@@ -375,7 +378,7 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
         B = S[1:] - S[:-1]
         R_X, rms_rot = _procrustes(A, B)
         k = np.mean(R_f @ (S @ R_X.T).T + P.T, axis=1)  # c - R_f t = mean(R_f R_X S_i + p_i)
-        rsigns, c_lin, t_lin, _ = _assign_rotation_signs(rot, R_X, (R_f, k))
+        rsigns, *_ = _assign_rotation_signs(rot, R_X, (R_f, k))
         # --- translation from the rotation phase (eq. 12-15), consecutive differences
         rows, rhs = [], []
         for a, b, sa, sb in zip(rot[:-1], rot[1:], rsigns[:-1], rsigns[1:]):
@@ -495,24 +498,6 @@ class _Solve:
     jac: np.ndarray  # Jacobian at the solution (rotation part at w = 0)
     nfev: int
     converged: bool
-
-
-def _rho(r: np.ndarray, loss: str, f: float) -> float:
-    if loss == "soft_l1":
-        return float(np.sum(2 * f * f * (np.sqrt(1 + (r / f) ** 2) - 1)))
-    if loss == "huber":
-        a = np.abs(r)
-        return float(np.sum(np.where(a <= f, r * r, 2 * f * a - f * f)))
-    return float(r @ r)
-
-
-def _weights(r: np.ndarray, loss: str, f: float) -> np.ndarray:
-    if loss == "soft_l1":
-        return 1.0 / np.sqrt(1 + (r / f) ** 2)
-    if loss == "huber":
-        a = np.abs(r)
-        return np.where(a <= f, 1.0, f / np.maximum(a, 1e-300))
-    return np.ones_like(r)
 
 
 def _joint_solve(st: _Stack, R: float, R0: np.ndarray, t0: np.ndarray, c0: np.ndarray,

@@ -20,7 +20,7 @@ import numpy as np
 __all__ = [
     "CircleFit", "SphereFit", "CylinderFit", "FitError",
     "fit_circle_algebraic", "fit_circle", "fit_sphere_algebraic", "fit_sphere", "fit_cylinder",
-    "robust_sigma",
+    "robust_sigma", "robust_cost", "robust_weights",
 ]
 
 
@@ -81,6 +81,26 @@ def robust_sigma(residuals: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(r - np.median(r))))
 
 
+def robust_cost(r: np.ndarray, loss: str, f: float) -> float:
+    """Sum of the robust loss (scipy's conventions: ``linear``, ``soft_l1``, ``huber``)."""
+    if loss == "soft_l1":
+        return float(np.sum(2 * f * f * (np.sqrt(1 + (r / f) ** 2) - 1)))
+    if loss == "huber":
+        a = np.abs(r)
+        return float(np.sum(np.where(a <= f, r * r, 2 * f * a - f * f)))
+    return float(r @ r)
+
+
+def robust_weights(r: np.ndarray, loss: str, f: float) -> np.ndarray:
+    """IRLS weights of the robust loss: rho'(r^2) per residual."""
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1 + (r / f) ** 2)
+    if loss == "huber":
+        a = np.abs(r)
+        return np.where(a <= f, 1.0, f / np.maximum(a, 1e-300))
+    return np.ones_like(r)
+
+
 @dataclass
 class _LMResult:
     x: np.ndarray
@@ -106,20 +126,10 @@ def _lm(fun, x0: np.ndarray, jac=None, loss: str = "linear", f_scale: float = 1.
         return J
 
     def weights(r):
-        if loss == "soft_l1":
-            return 1.0 / np.sqrt(1 + (r / f_scale) ** 2)
-        if loss == "huber":
-            a = np.abs(r)
-            return np.where(a <= f_scale, 1.0, f_scale / np.maximum(a, 1e-300))
-        return np.ones_like(r)
+        return robust_weights(r, loss, f_scale)
 
     def cost(r):
-        if loss == "soft_l1":
-            return float(np.sum(2 * f_scale ** 2 * (np.sqrt(1 + (r / f_scale) ** 2) - 1)))
-        if loss == "huber":
-            a = np.abs(r)
-            return float(np.sum(np.where(a <= f_scale, r * r, 2 * f_scale * a - f_scale ** 2)))
-        return float(r @ r)
+        return robust_cost(r, loss, f_scale)
 
     x = np.asarray(x0, dtype=float).copy()
     r = fun(x)

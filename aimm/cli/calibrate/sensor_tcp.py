@@ -16,6 +16,8 @@ import numpy as np
 
 from aimm.errors import AimmError
 
+METHODS = ("joint", "seed")  # = aimm.calibration.sensor_tcp.METHODS (not imported: scipy at startup)
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -24,7 +26,7 @@ def register(sub) -> None:
                     "calibration sphere recorded at known flange poses. DATASET is a folder with "
                     "dataset.yaml = {sphere_radius, records: [{phase, flange_pose, profile}]}.")
     p.add_argument("dataset", help="dataset folder (or its dataset.yaml)")
-    p.add_argument("--method", choices=("joint", "seed"), default="joint",
+    p.add_argument("--method", choices=METHODS, default="joint",
                    help="joint: robust fit of all points (default); seed: the paper's two-phase "
                         "method (needs translation and rotation phases)")
     p.add_argument("--repeatability", type=float, default=None, metavar="M",

@@ -104,8 +104,9 @@ def run(args: argparse.Namespace) -> int:
             print()
     else:
         for p, m in results:
-            print(f"{p}: axis point {[round(v * 1e3, 3) for v in m.point]} mm, "
-                  f"direction {[round(v, 5) for v in m.axis]}")
+            pt = ", ".join(f"{v * 1e3:.3f}" for v in m.point)
+            ax = ", ".join(f"{v:.5f}" for v in m.axis)
+            print(f"{p}: axis point ({pt}) mm, direction ({ax})")
             print(format_cylinder_table(m))
             print()
     for p, m in results:
