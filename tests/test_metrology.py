@@ -113,3 +113,91 @@ def test_cli_measure_without_tcp_fails_clearly(tcp, tmp_path, capsys):
     write_dataset(tmp_path / "s", scans[0][:5])
     assert main(["measure", "sphere", str(tmp_path / "s")]) == 1
     assert "no T_flange_sensor" in capsys.readouterr().err
+
+
+def _hand_written_scans(root, T_true: np.ndarray) -> None:
+    """Scan folders written without AIMM code: own ray casting, YAML as text with the TCP as a
+    4x4 matrix, NaN rows for missing returns. Sphere: two translational sweeps in two robot
+    configurations; tube: rotational paths around its axis (the paper's Tables 1 and 2)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(17)
+
+    def cast(T_bs, sphere=None, cyl=None, plane_z=None):
+        th = np.linspace(-0.25, 0.25, 500)
+        d = np.column_stack([np.sin(th), 0 * th, np.cos(th)]) @ T_bs[:3, :3].T
+        o, t = T_bs[:3, 3], np.full(len(th), np.inf)
+        if sphere is not None:
+            oc = o - sphere[0]
+            b = d @ oc
+            disc = b * b - (oc @ oc - sphere[1] ** 2)
+            t = np.minimum(t, np.where(disc > 0, -b - np.sqrt(np.abs(disc)), np.inf))
+        if cyl is not None:
+            p0, a, r = cyl
+            w = o - p0
+            dp, wp = d - np.outer(d @ a, a), w - (w @ a) * a
+            A, B, C = (dp ** 2).sum(1), 2 * dp @ wp, wp @ wp - r * r
+            disc = B * B - 4 * A * C
+            t = np.minimum(t, np.where(disc > 0, (-B - np.sqrt(np.abs(disc))) / (2 * A), np.inf))
+        tp = (plane_z - o[2]) / d[:, 2]
+        t = np.minimum(t, np.where(tp > 0, tp, np.inf)) + rng.normal(0, 10e-6, len(th))
+        return np.sin(th) * t, np.cos(th) * t, np.isfinite(t) & (np.cos(th) * t < 0.3)
+
+    def write(name, poses, extra, **scene):
+        (root / name / "p").mkdir(parents=True)
+        text = ["# hand-written scan", f"T_flange_sensor: {T_true.tolist()}"] + extra + ["records:"]
+        for i, T_bs in enumerate(poses):
+            T_bf = T_bs @ np.linalg.inv(T_true)
+            x, z, ok = cast(T_bf @ T_true, **scene)
+            rows = "".join(f"{a:.8f},{b:.8f}\n" if k else "nan,nan\n" for a, b, k in zip(x, z, ok))
+            (root / name / f"p/{i}.csv").write_text("x,z\n" + rows)
+            v = list(T_bf[:3, 3]) + list(Rotation.from_matrix(T_bf[:3, :3]).as_rotvec())
+            text += ["  - phase: scan", "    flange_pose: [" + ", ".join(f"{a:.10f}" for a in v)
+                     + "]", f"    profile: p/{i}.csv"]
+        (root / name / "dataset.yaml").write_text("\n".join(text) + "\n")
+
+    C, R = np.array([0.5, -0.05, 0.15]), 0.0127
+    for k, eul in enumerate([[180, 0, 0], [180, 15, 60]]):
+        Rb = Rotation.from_euler("xyz", eul, degrees=True).as_matrix()
+        poses = []
+        for y in np.linspace(-0.9 * R, 0.9 * R, 20):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = Rb, C - Rb @ np.array([0, y, 0.12])
+            poses.append(T)
+        write(f"sphere{k}", poses, [f"nominal_radius: {R}"], sphere=(C, R), plane_z=C[2] - R - 0.02)
+    p0, a, r = np.array([0.45, 0.1, 0.06]), np.array([0.0, 1.0, 0.0]), 0.03015
+    poses = []
+    for s in (-0.02, 0.0, 0.02):
+        for th in np.radians(np.linspace(-50, 50, 9)):
+            radial = np.array([np.sin(th), 0, np.cos(th)])
+            T = np.eye(4)
+            T[:3, :3] = np.column_stack([np.cross(a, -radial), a, -radial])
+            T[:3, 3] = p0 + s * a + (r + 0.12) * radial
+            poses.append(T)
+    write("tube", poses, ["nominal_diameter: 0.0603"], cyl=(p0, a, r), plane_z=p0[2] - r)
+
+
+def test_cli_measure_on_hand_written_scans(tmp_path, capsys):
+    from scipy.spatial.transform import Rotation
+
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_euler("xyz", [4, -7, 95], degrees=True).as_matrix()
+    T_true[:3, 3] = [0.035, -0.012, 0.062]
+    _hand_written_scans(tmp_path, T_true)
+    s0, s1, tube = (str(tmp_path / n) for n in ("sphere0", "sphere1", "tube"))
+    assert main(["measure", "sphere", s0, s1, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["comparison"]["centre_difference_m"] <= 0.07e-3
+    for m in out["measurements"]:
+        assert abs(m["radius_error_m"]) <= 0.03e-3 and m["nominal_radius"] == 0.0127
+        assert np.linalg.norm(np.array(m["centre"]) - [0.5, -0.05, 0.15]) < 0.03e-3
+        assert m["inliers"] < m["points"]  # the table was in view and rejected
+    assert main(["measure", "cylinder", tube, "--json"]) == 0
+    cyl = json.loads(capsys.readouterr().out)["measurements"][0]
+    assert abs(cyl["diameter_error_m"]) <= 0.05e-3 and abs(abs(cyl["axis"][1]) - 1) < 1e-6
+    assert main(["measure", "cylinder", tube]) == 0
+    text = capsys.readouterr().out
+    assert "External cylinder [mm]" in text and "dD [mm]" in text
+    import re
+
+    assert "np.float64" not in text and re.search(r"axis point \((449\.99|450\.00)\d, ", text)
