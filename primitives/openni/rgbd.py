@@ -11,7 +11,6 @@ stream's field of view unless the cell gives a calibrated ``camera_info`` file.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 import cv2
@@ -87,10 +86,10 @@ class OpenNIRGBDCamera(RGBDCamera):
             v = config.get(key)
             return None if v is None else (int(v[0]), int(v[1]), int(v[2]) if len(v) > 2 else 30)
 
+        from primitives.replay.paths import cell_relative
+
         info = config.get("camera_info")
-        base = getattr(ctx, "cell_path", None)
-        if info and base is not None and not Path(str(info)).is_absolute():
-            info = str(Path(base).parent / str(info))
+        info = str(cell_relative(info, ctx)) if info else None
         return cls(uri=config.get("uri"), color_mode=mode("color_mode"), depth_mode=mode("depth_mode"),
                    redist=config.get("redist"), camera_info=info, name=str(config.get("name", "rgbd")))
 

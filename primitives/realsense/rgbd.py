@@ -8,7 +8,6 @@ colour stream, unless the cell names a calibrated ``camera_info`` file.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,10 +65,10 @@ class RealSenseRGBDCamera(RGBDCamera):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "RealSenseRGBDCamera":
+        from primitives.replay.paths import cell_relative
+
         info = config.get("camera_info")
-        base = getattr(ctx, "cell_path", None)
-        if info and base is not None and not Path(str(info)).is_absolute():
-            info = str(Path(base).parent / str(info))
+        info = str(cell_relative(info, ctx)) if info else None
         return cls(width=int(config.get("width", 1280)), height=int(config.get("height", 720)),
                    fps=int(config.get("fps", 30)), serial=config.get("serial"), camera_info=info,
                    name=str(config.get("name", "rgbd")))

@@ -52,11 +52,9 @@ class ReplayRGBDCamera(RGBDCamera):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "ReplayRGBDCamera":
-        folder = Path(str(config["folder"]))
-        base = getattr(ctx, "cell_path", None)
-        if not folder.is_absolute() and base is not None:
-            folder = Path(base).parent / folder
-        return cls(folder, loop=bool(config.get("loop", True)), name=str(config.get("name", "rgbd")))
+        from primitives.replay.paths import cell_relative
+
+        return cls(cell_relative(config["folder"], ctx), loop=bool(config.get("loop", True)), name=str(config.get("name", "rgbd")))
 
     def intrinsics(self) -> CameraIntrinsics:
         return self._cam

@@ -17,7 +17,6 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import serial
@@ -60,18 +59,14 @@ class ViscaZoomCamera(ZoomCamera):
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "ViscaZoomCamera":
         from aimm.calibration.zoom_table import load_zoom_table
+        from primitives.replay.paths import cell_relative
 
-        def resolve(p: str) -> str:
-            base = getattr(ctx, "cell_path", None)
-            path = Path(p)
-            return str(path if path.is_absolute() or base is None else Path(base).parent / path)
-
-        table = load_zoom_table(resolve(config["zoom_table"]))
+        table = load_zoom_table(cell_relative(config["zoom_table"], ctx))
         frames = None
         if "frames" in config:
             src = config["frames"]
             frames = FrameSource(src if isinstance(src, int) or str(src).isdigit()
-                                 or str(src).startswith("/dev/") else resolve(src))
+                                 or str(src).startswith("/dev/") else str(cell_relative(src, ctx)))
         lo, hi = table.zoom_range
         # by default only zoom where the table is calibrated; a wider zoom_range must be asked for
         rng = tuple(config.get("zoom_range", (int(lo), int(hi))))
