@@ -106,9 +106,14 @@ class SensorTcpCalibrate(Skill):
         finally:
             arm.set_tcp(old_tcp)
         ds = ProfileDataset(records=records, sphere_radius=R)
-        res = self._compute(ds, "joint", DEFAULT_REPEATABILITY)
+        # the profiles are saved before computing: a failed calibration must not lose the
+        # operator's hand-guiding (``aimm calibrate sensor-tcp FOLDER`` can recompute it)
+        folder = self._save(ctx, ds)
+        res = self._compute(ds, "joint", DEFAULT_REPEATABILITY, kept=folder)
         op.notify(summary(res))
-        folder = self._save(ctx, ds, res)
+        if folder is not None:
+            write_dataset(folder, ds.records, ds.sphere_radius, overwrite=True,
+                          extra={"T_flange_sensor": T_to_ur(res.T_flange_sensor)})
         params = SensorTcpCalibrateParams(
             profiler=name, sphere_radius=R,
             poses=[ProfilePose(phase=r.phase, flange_pose=T_to_ur(r.T_base_flange)) for r in records],
@@ -164,18 +169,20 @@ class SensorTcpCalibrate(Skill):
         S[1] = 0.0 if sign is None else sign * obs[-1].y_abs
         return T_nom[:3, :3] @ S + T_nom[:3, 3]
 
-    def _compute(self, ds: ProfileDataset, method: str, repeatability: float) -> SensorTcpResult:
+    def _compute(self, ds: ProfileDataset, method: str, repeatability: float,
+                 kept: Path | None = None) -> SensorTcpResult:
         try:
             if method == "seed":
                 return calibrate_seed(ds)
             return calibrate_joint(ds, repeatability=repeatability or None)
         except CalibrationError as e:
-            raise execution("sensor_tcp.calibration_failed", str(e),
+            where = "" if kept is None else f" (the profiles are kept in {kept})"
+            raise execution("sensor_tcp.calibration_failed", f"{e}{where}",
                             recovery="re-teach with larger moves and rotations about two axes, "
                                      "the line 0.3-0.8 R off the sphere centre",
                             actions=("retry", "reteach", "abort"), skill=self.name) from None
 
-    def _save(self, ctx, ds: ProfileDataset, res: SensorTcpResult) -> Path | None:
+    def _save(self, ctx, ds: ProfileDataset) -> Path | None:
         folder = getattr(getattr(ctx, "taught", None), "folder", None)
         if folder is None:
             return None
@@ -184,8 +191,7 @@ class SensorTcpCalibrate(Skill):
         while (path.parent / (path.name + (f"-{k}" if k else ""))).exists():
             k += 1
         path = path.parent / (path.name + (f"-{k}" if k else ""))
-        write_dataset(path, ds.records, ds.sphere_radius,
-                      extra={"T_flange_sensor": T_to_ur(res.T_flange_sensor)})
+        write_dataset(path, ds.records, ds.sphere_radius)
         return path
 
     # ---------------------------------------------------------------------------- execute

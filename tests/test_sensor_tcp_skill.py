@@ -128,3 +128,36 @@ def test_execute_without_taught_poses_fails_before_moving(taught):
         skill.run(ctx, bare)
     assert e.value.code == "sensor_tcp.no_poses" and e.value.category.value == "precondition"
     assert len(cell.arm.motion_log) == n_moves
+
+
+def test_failed_calibration_keeps_the_taught_profiles(tmp_path, monkeypatch):
+    """The operator's hand-guiding is not lost when the computation fails: the profiles are on
+    disk before computing, the failure says where, and the CLI can recompute them."""
+    import skills.sensor_tcp_calibrate as mod
+    from aimm.errors import CalibrationError
+    from aimm.taught import TaughtStore
+    from primitives.cell import load_cell
+    from primitives.operator.scripted import ScriptedOperator
+    from skills.failures import SkillFailure
+
+    def broken(ds, **kw):
+        raise CalibrationError("the poses do not determine the calibration")
+
+    monkeypatch.setattr(mod, "calibrate_joint", broken)
+    cell = load_cell(seed=6)
+    script, _ = _script(cell, rng=1)
+    op = ScriptedOperator(script[:-1])  # no "apply" answer: it is never asked
+    cell.operator = op
+    ctx = SkillContext(cell, operator=op, taught=TaughtStore(tmp_path / "taught"))
+    ctx.options.update(n_translation=N_T, n_rotation=N_R)
+    try:
+        with pytest.raises(SkillFailure) as e:
+            SensorTcpCalibrate().run_teach(ctx)
+        assert e.value.code == "sensor_tcp.calibration_failed"
+        kept = list((tmp_path / "taught" / ".sensor_tcp").iterdir())
+        assert len(kept) == 1 and str(kept[0]) in e.value.message
+        ds = load_dataset(kept[0])
+        assert [r.phase for r in ds.records] == ["translation"] * N_T + ["rotation"] * N_R
+        assert "T_flange_sensor" not in ds.extra  # nothing computed, nothing claimed
+    finally:
+        cell.close()
