@@ -14,6 +14,9 @@ for the joint method alone, which the seed cannot use):
                controller.
   synth        the independent exact generator (aimm.calibration.sensor_tcp_dataset), 38.1 mm
                sphere, same pose error model as sim+pose.
+  synth-flange the same, but the rotation phase exactly as the paper locks it: the flange
+               position fixed, rotations about the flange only (paper protocol only: free poses
+               are the synth scenario's).
 
 Time: wall ``time_s`` and process CPU ``cpu_s`` (the goal is checked on CPU time: the shared
 2-core machine is usually loaded by other jobs, which inflates wall time). For the joint method
@@ -76,9 +79,9 @@ def sim_records(seed: int, n_t: int, n_r: int, n_f: int, pose_sigma: float):
     return ProfileDataset(records=recs, sphere_radius=R), T_true, skipped
 
 
-def synth_records(seed: int, n_t: int, n_r: int, n_f: int):
+def synth_records(seed: int, n_t: int, n_r: int, n_f: int, pivot_in_flange=None):
     recs, truth = synth_calibration_dataset(rng=seed, n_translation=n_t, n_rotation=n_r,
-                                            n_free=n_f)
+                                            n_free=n_f, pivot_in_flange=pivot_in_flange)
     return ProfileDataset(records=recs, sphere_radius=truth["sphere_radius"]), truth["T_flange_sensor"], 0
 
 
@@ -136,6 +139,7 @@ def main() -> int:
         "sim": lambda s, a, b, c: sim_records(s, a, b, c, 0.0),
         "sim+pose": lambda s, a, b, c: sim_records(s, a, b, c, 15e-6),
         "synth": synth_records,
+        "synth-flange": lambda s, a, b, c: synth_records(s, a, b, c, np.zeros(3)),
     }
     for name, make in scenarios.items():
         paper, free, skipped = [], [], 0
@@ -143,15 +147,18 @@ def main() -> int:
             ds, T_true, sk = make(1000 + k, 15, 15, 0)
             skipped += sk
             paper.append(run_methods(ds, T_true, ("seed", "joint")))
+            if name == "synth-flange":
+                continue
             ds, T_true, sk = make(2000 + k, 0, 0, 30)
             skipped += sk
             free.append(run_methods(ds, T_true, ("joint",)))
         report["scenarios"][name] = {
             "paper_protocol_15t_15r": {"seed": summarise(paper, "seed"),
                                        "joint": summarise(paper, "joint")},
-            "free_poses_30": {"joint": summarise(free, "joint")},
             "unreachable_poses_skipped": skipped,
         }
+        if free:
+            report["scenarios"][name]["free_poses_30"] = {"joint": summarise(free, "joint")}
     json.dump(report, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0

@@ -519,13 +519,15 @@ def synth_calibration_dataset(
     profiler: SynthProfiler | None = None, repeatability: float = 15e-6,
     max_rotation: float = math.radians(25.0), pivot_error: float = 0.003, table: bool = True,
     both_sides: bool = True, x_span: float = 0.010, z_span: float = 0.035,
+    pivot_in_flange: np.ndarray | None = None,
 ) -> tuple[list[ProfileRecord], dict[str, Any]]:
     """Records as an operator would teach them (``plan_calibration_poses``), plus the truth.
 
     Recorded poses are what the controller reports; the profile is taken from that pose
     perturbed by the robot's repeatability (``repeatability`` m per axis, 1 sigma; orientation
     repeatability / 0.3 m rad per axis): the worst case, in which the reported pose does not
-    follow the physical error.
+    follow the physical error. ``pivot_in_flange=(0, 0, 0)`` rotates about the flange with its
+    position locked (the paper's protocol: small rotations before the sphere leaves the line).
     """
     gen = np.random.default_rng(rng)
     prof = profiler or SynthProfiler()
@@ -539,7 +541,8 @@ def synth_calibration_dataset(
     poses = plan_calibration_poses(c, R, T_fs, rng=gen, n_translation=n_translation,
                                    n_rotation=n_rotation, n_free=n_free, standoff=standoff,
                                    max_rotation=max_rotation, pivot_error=pivot_error,
-                                   both_sides=both_sides, x_span=x_span, z_span=z_span)
+                                   both_sides=both_sides, x_span=x_span, z_span=z_span,
+                                   pivot_in_flange=pivot_in_flange)
     records = []
     for i, (phase, T_bf) in enumerate(poses):
         T_true = _perturb(T_bf, repeatability, sig_r, gen)
