@@ -154,3 +154,23 @@ def test_teach_with_the_tool_button_on_the_ur_backend(hw_cell, capsys, tmp_path)
     # the pose where the operator left the arm, read back through getActualTCPPose
     assert np.allclose(saved["params"]["pose"], robot.tcp_pose(), atol=1e-5)
     assert ("teachMode",) in robot.calls and ("endTeachMode",) in robot.calls
+
+
+def test_hardware_cell_entries_are_checked_with_file_and_line(tmp_path):
+    from aimm.errors import InputFileError
+    from primitives.cell import load_cell
+
+    cell = tmp_path / "typo.yaml"
+    cell.write_text("""\
+name: typo
+devices:
+  arm: {kind: arm, backend: ur, hots: 10.0.0.2}
+  gripper: {kind: gripper, backend: robotiq, port: /dev/null, model: 2f-86}
+  rgbd: {kind: rgbd, backend: replay, mount: base, pose: [0, 0, 1, 0, 0, 0], loop: maybe}
+""")
+    with pytest.raises(InputFileError) as e:
+        load_cell(cell)  # nothing connects: every problem comes from reading the file
+    text = str(e.value) + " ".join(str(p) for p in e.value.problems)
+    assert f"{cell}:3:" in text and "unknown key 'hots'" in text and "devices.arm.host: required" in text
+    assert f"{cell}:4:" in text and "'2f-86' is not one of 2f-140, 2f-85" in text
+    assert f"{cell}:5:" in text and "devices.rgbd.folder: required" in text and "true or false" in text

@@ -82,16 +82,17 @@ class OpenNIRGBDCamera(RGBDCamera):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "OpenNIRGBDCamera":
-        def mode(key: str) -> tuple[int, int, int] | None:
-            v = config.get(key)
-            return None if v is None else (int(v[0]), int(v[1]), int(v[2]) if len(v) > 2 else 30)
+        from primitives.replay.cell_entry import cell_relative, device_name, fields
 
-        from primitives.replay.paths import cell_relative
-
-        info = config.get("camera_info")
-        info = str(cell_relative(info, ctx)) if info else None
-        return cls(uri=config.get("uri"), color_mode=mode("color_mode"), depth_mode=mode("depth_mode"),
-                   redist=config.get("redist"), camera_info=info, name=str(config.get("name", "rgbd")))
+        f = fields(config, ctx, {"uri", "color_mode", "depth_mode", "redist", "camera_info"})
+        modes = {}
+        for key in ("color_mode", "depth_mode"):
+            v = f.vector(key, 3, positive=True)  # [width, height, fps]
+            modes[key] = None if v is None else (int(v[0]), int(v[1]), int(v[2]))
+        uri, redist, info = f.str("uri"), f.str("redist"), f.str("camera_info")
+        f.raise_if_problems()
+        return cls(uri=uri, redist=redist, camera_info=str(cell_relative(info, ctx)) if info else None,
+                   name=device_name(config, ctx, "rgbd"), **modes)
 
     def intrinsics(self) -> CameraIntrinsics:
         return self._cam

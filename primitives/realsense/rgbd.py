@@ -65,13 +65,16 @@ class RealSenseRGBDCamera(RGBDCamera):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "RealSenseRGBDCamera":
-        from primitives.replay.paths import cell_relative
+        from primitives.replay.cell_entry import cell_relative, device_name, fields
 
-        info = config.get("camera_info")
-        info = str(cell_relative(info, ctx)) if info else None
-        return cls(width=int(config.get("width", 1280)), height=int(config.get("height", 720)),
-                   fps=int(config.get("fps", 30)), serial=config.get("serial"), camera_info=info,
-                   name=str(config.get("name", "rgbd")))
+        f = fields(config, ctx, {"width", "height", "fps", "serial", "camera_info"})
+        kwargs = dict(width=f.int("width", 1280, min=1), height=f.int("height", 720, min=1),
+                      fps=f.int("fps", 30, min=1))
+        serial, info = f.raw("serial"), f.str("camera_info")
+        f.raise_if_problems()
+        return cls(serial=None if serial is None else str(serial),
+                   camera_info=str(cell_relative(info, ctx)) if info else None,
+                   name=device_name(config, ctx, "rgbd"), **kwargs)
 
     def intrinsics(self) -> CameraIntrinsics:
         return self._cam

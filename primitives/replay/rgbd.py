@@ -52,9 +52,13 @@ class ReplayRGBDCamera(RGBDCamera):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "ReplayRGBDCamera":
-        from primitives.replay.paths import cell_relative
+        from primitives.replay.cell_entry import cell_relative, device_name, fields
 
-        return cls(cell_relative(config["folder"], ctx), loop=bool(config.get("loop", True)), name=str(config.get("name", "rgbd")))
+        f = fields(config, ctx, {"folder", "loop"})
+        folder = f.str("folder", required=True)
+        loop = f.bool("loop", True)
+        f.raise_if_problems()
+        return cls(cell_relative(folder, ctx), loop=bool(loop), name=device_name(config, ctx, "rgbd"))
 
     def intrinsics(self) -> CameraIntrinsics:
         return self._cam

@@ -53,10 +53,19 @@ class RobotiqGripper(Gripper):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "RobotiqGripper":
-        keys = ("model", "slave", "baudrate", "timeout", "retries", "activation_timeout",
-                "motion_timeout")
-        kwargs = {k: config[k] for k in keys if k in config}
-        return cls(str(config["port"]), name=str(config.get("name", "gripper")), **kwargs)
+        from primitives.replay.cell_entry import device_name, fields
+
+        f = fields(config, ctx, {"port", "model", "slave", "baudrate", "timeout", "retries",
+                                 "activation_timeout", "motion_timeout"})
+        port = f.str("port", required=True)
+        kwargs = dict(model=f.str("model", "2f-85", choices=sorted(MODELS)),
+                      slave=f.int("slave", DEFAULT_SLAVE, min=1, max=247),
+                      baudrate=f.int("baudrate", 115200, min=1200),
+                      timeout=f.float("timeout", 0.3, min=0.01), retries=f.int("retries", 2, min=0),
+                      activation_timeout=f.float("activation_timeout", 5.0, min=0.1),
+                      motion_timeout=f.float("motion_timeout", 5.0, min=0.1))
+        f.raise_if_problems()
+        return cls(str(port), name=device_name(config, ctx, "gripper"), **kwargs)
 
     # -- wire
     def _trace(self, sending: bool, data: bytes) -> bytes:

@@ -85,10 +85,17 @@ class URArm(Arm):
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "URArm":
-        tcp = T_from_ur(config["tcp"]) if "tcp" in config else None
-        return cls(str(config["host"]), frequency=float(config.get("frequency", -1.0)),
-                   watchdog_hz=float(config.get("watchdog_hz", 10.0)), tcp=tcp,
-                   name=str(config.get("name", "arm")))
+        from primitives.replay.cell_entry import device_name, fields
+
+        f = fields(config, ctx, {"host", "frequency", "watchdog_hz", "tcp", "connect_retries",
+                                 "retry_delay", "motion_timeout"})
+        host = f.str("host", required=True)
+        kwargs = dict(frequency=f.float("frequency", -1.0), watchdog_hz=f.float("watchdog_hz", 10.0, min=0.0),
+                      tcp=f.pose("tcp"), connect_retries=f.int("connect_retries", 3, min=1),
+                      retry_delay=f.float("retry_delay", 1.0, min=0.0),
+                      motion_timeout=f.float("motion_timeout", 120.0, min=0.1))
+        f.raise_if_problems()
+        return cls(str(host), name=device_name(config, ctx, "arm"), **kwargs)
 
     # ------------------------------------------------------------------ connection
     def _connect(self, retries: int, delay: float) -> None:

@@ -59,22 +59,29 @@ class ViscaZoomCamera(ZoomCamera):
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "ViscaZoomCamera":
         from aimm.calibration.zoom_table import load_zoom_table
-        from primitives.replay.paths import cell_relative
+        from primitives.replay.cell_entry import cell_relative, device_name, fields
 
-        table = load_zoom_table(cell_relative(config["zoom_table"], ctx))
+        f = fields(config, ctx, {"port", "zoom_table", "frames", "address", "zoom_range",
+                                 "baudrate", "zoom_tolerance"})
+        port = f.str("port", required=True)
+        table_file = f.str("zoom_table", required=True)
+        address = f.int("address", 1, min=1, max=7)
+        baudrate = f.int("baudrate", 9600, min=1200)
+        tolerance = f.int("zoom_tolerance", 64, min=0)
+        rng = f.vector("zoom_range", 2)
+        src = f.raw("frames")
+        f.raise_if_problems()
+        table = load_zoom_table(cell_relative(table_file, ctx))
         frames = None
-        if "frames" in config:
-            src = config["frames"]
-            frames = FrameSource(src if isinstance(src, int) or str(src).isdigit()
-                                 or str(src).startswith("/dev/") else str(cell_relative(src, ctx)))
+        if src is not None:
+            live = isinstance(src, int) or str(src).isdigit() or str(src).startswith("/dev/")
+            frames = FrameSource(src if live else str(cell_relative(src, ctx)))
         lo, hi = table.zoom_range
         # by default only zoom where the table is calibrated; a wider zoom_range must be asked for
-        rng = tuple(config.get("zoom_range", (int(lo), int(hi))))
-        return cls(str(config["port"]), table.intrinsics_at, frames,
-                   address=int(config.get("address", 1)), zoom_range=(int(rng[0]), int(rng[1])),
-                   calibrated_range=(lo, hi), baudrate=int(config.get("baudrate", 9600)),
-                   zoom_tolerance=int(config.get("zoom_tolerance", 64)),
-                   name=str(config.get("name", "zoom_camera")))
+        zr = (int(lo), int(hi)) if rng is None else (int(rng[0]), int(rng[1]))
+        return cls(str(port), table.intrinsics_at, frames, address=int(address), zoom_range=zr,
+                   calibrated_range=(lo, hi), baudrate=int(baudrate), zoom_tolerance=int(tolerance),
+                   name=device_name(config, ctx, "zoom_camera"))
 
     # -- wire
     def _read_reply(self, deadline: float) -> protocol.Reply:
