@@ -205,7 +205,7 @@ class VisionPick(Skill):
         arm = ctx.arm
         T_view = ctx.world_model.frame(p.frame) @ T_from_ur(p.start)
         arm.move_joints(arm.inverse_kinematics(T_view))
-        cands, _ = self.locate(ctx, p.model_copy(update={"offset": [0.0, 0.0]}), T_view)
+        cands, _ = self.locate(ctx, p.model_copy(update={"offset": [0.0, 0.0]}))
         if not cands:
             raise execution("vision_pick.teach_not_seen", "the vision job does not find the "
                             "reference part from the start pose", recovery="check the job and "
@@ -286,7 +286,7 @@ class VisionPick(Skill):
         arm = ctx.arm
         return invert(arm.pose()) @ np.asarray(ctx.cell.T_base_sensor(p.camera), dtype=float)
 
-    def locate(self, ctx, p: VisionPickParams, T_base_tcp: np.ndarray):
+    def locate(self, ctx, p: VisionPickParams):
         """Capture at the current pose, ask the vision system; candidates (point in frame, det)."""
         cam = get_device(ctx, p.camera, self.name)
         fr = cam.capture()
@@ -342,8 +342,7 @@ class VisionPick(Skill):
     def execute(self, ctx, p: VisionPickParams) -> SkillResult:
         arm, gripper = ctx.arm, ctx.gripper
         gripper.open()
-        images = 0
-        seen = 0
+        images = outside = unreachable = 0
         first = True
         for T_view in self._camera_views(ctx, p):
             ctx.check_cancel()
@@ -352,34 +351,38 @@ class VisionPick(Skill):
                 first = False
             else:
                 arm.move_linear(T_view, speed=p.speed * 2)  # step 4: one step along
-            while True:
-                cands, _ = self.locate(ctx, p, T_view)  # steps 2-3, 5-6
-                images += 1
-                seen += len(cands)
-                ok = [(q, d) for q, d in cands if self.accept(p, q)]  # steps 9-10
-                if not ok:
-                    break
-                T_bf = ctx.world_model.frame(p.frame)
-                # nearest to the robot first
-                ok.sort(key=lambda qd: float(np.linalg.norm((T_bf @ np.r_[qd[0], 1.0])[:2])))
-                q, d = ok[0]
+            cands, _ = self.locate(ctx, p)  # steps 2-3, 5-6
+            images += 1
+            inside = [(q, d) for q, d in cands if self.accept(p, q)]  # steps 9-10
+            outside += len(cands) - len(inside)
+            T_bf = ctx.world_model.frame(p.frame)
+            # nearest to the robot first (seed 001 section 4)
+            inside.sort(key=lambda qd: float(np.linalg.norm((T_bf @ np.r_[qd[0], 1.0])[:2])))
+            for q, d in inside:
                 T_g = self.grasp_pose(ctx, p, q, d.angle)
-                if not arm.can_reach(T_g) or not arm.can_reach(offset_along_tool(T_g, -p.approach)):
-                    break  # out of reach from here: keep searching
-                truth = self._pick(ctx, p, T_g)
-                ctx.event("vision_pick", object=p.object, frame=p.frame, point_frame=q.tolist(),
-                          grasp_base=T_g[:3, 3].tolist(), images=images, score=d.score,
-                          sim_truth=truth)
-                return SkillResult(message=f"picked {p.object}",
-                                   outputs={"object": p.object, "point_in_frame": q.tolist(),
-                                            "T_base_grasp": T_g.tolist(), "images": images,
-                                            "score": float(d.score)})
+                if arm.can_reach(T_g) and arm.can_reach(offset_along_tool(T_g, -p.approach)):
+                    break
+                unreachable += 1
+            else:
+                # nothing pickable from here: the next image is taken one step on (Table 1
+                # step 10 says "continue at 2"; from the same place a static belt would show the
+                # same thing forever)
+                continue
+            truth = self._pick(ctx, p, T_g)
+            ctx.event("vision_pick", object=p.object, frame=p.frame, point_frame=q.tolist(),
+                      grasp_base=T_g[:3, 3].tolist(), images=images, score=d.score,
+                      sim_truth=truth)
+            return SkillResult(message=f"picked {p.object}",
+                               outputs={"object": p.object, "point_in_frame": q.tolist(),
+                                        "T_base_grasp": T_g.tolist(), "images": images,
+                                        "score": float(d.score)})
         raise execution("vision_pick.no_object",
                         f"no {p.job} object found in the acceptance region ({images} image(s), "
-                        f"{seen} detection(s) outside it)",
+                        f"{outside} detection(s) outside it, {unreachable} out of reach)",
                         recovery="check parts are in the search area and the vision job finds them; "
                                  "re-teach the search line/region if parts now arrive elsewhere",
-                        skill=self.name, detail={"images": images, "detections": seen})
+                        skill=self.name, detail={"images": images, "outside": outside,
+                                                 "unreachable": unreachable})
 
     def _pick(self, ctx, p: VisionPickParams, T_g: np.ndarray) -> dict | None:
         """Approach, grasp, retreat; returns the sim-truth grasp error (None on real cells)."""
@@ -412,131 +415,3 @@ class VisionPick(Skill):
 
     def simulate(self, ctx, p: VisionPickParams) -> None:
         ctx.world_model.held_object = p.object
-
-
-# ---------------------------------------------------------------------------------------------
-# vision_connect: make sure the vision system answers before a task relies on it
-
-
-class VisionConnectParams(SkillParams):
-    start_reference_server: str | None = Field(
-        None, description="job file: start the reference vision server (a separate process) "
-                          "when nothing answers — for demos and labs; relative to the task file")
-    port: int | None = Field(None, ge=0, le=65535, description="port for a started server "
-                             "(0 = any free port; the cell's vision service is updated)")
-    jobs: list[str] = Field(default_factory=list, description="jobs/tests that must exist")
-    timeout: float = Field(10.0, gt=0, le=120.0)
-
-
-_STARTED: list = []  # server processes started by this interpreter (stopped at exit)
-
-
-def _stop_started() -> None:
-    for proc in _STARTED:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except Exception:  # noqa: BLE001
-                proc.kill()
-
-
-def start_reference_server(job_file: str, port: int, timeout: float) -> tuple[object, int]:
-    """Run ``aimm vision-server`` as a separate process; returns (process, bound port)."""
-    import atexit
-    import re
-    import subprocess
-    import sys
-
-    import tempfile
-
-    log = tempfile.NamedTemporaryFile("w+", prefix="aimm-vision-server-", suffix=".log", delete=False)
-    import os
-
-    # run from the directory that holds the installed packages (skills/ sits beside aimm/): a
-    # folder named "aimm" in the caller's working directory must not shadow the package
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    proc = subprocess.Popen([sys.executable, "-u", "-m", "aimm", "vision-server", "--config",
-                             os.path.abspath(job_file), "--port", str(port)], stdout=log,
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, cwd=root)
-    if not _STARTED:
-        atexit.register(_stop_started)
-    _STARTED.append(proc)
-    import time as _t
-
-    end = _t.monotonic() + timeout
-    text = ""
-    while _t.monotonic() < end:
-        with open(log.name, encoding="utf-8", errors="replace") as f:
-            text = f.read()
-        m = re.search(r"on [\w.:\[\]-]*?:(\d{2,5})\b", text)
-        if m:
-            return proc, int(m.group(1))
-        if proc.poll() is not None:
-            break
-        _t.sleep(0.05)
-    lines = [ln for ln in text.splitlines() if ln.strip()]
-    proc.kill()
-    raise execution("vision.start_failed", "the reference vision server did not start: "
-                    + (" / ".join(lines[-3:]) or "no output"),
-                    recovery="run `aimm vision-server --config JOBS --check` to see the problem")
-
-
-class VisionConnect(Skill):
-    name = "vision_connect"
-    description = "Check that the vision system answers (and has the jobs the task needs); " \
-                  "optionally start the reference vision server for a demo."
-    Params = VisionConnectParams
-
-    def execute(self, ctx, p: VisionConnectParams) -> SkillResult:
-        from vision_protocol.errors import VisionError
-
-        def probe() -> tuple[float, list[str]]:
-            rtt = ctx.vision().ping(timeout=min(2.0, p.timeout))
-            jobs = ctx.vision().jobs(timeout=p.timeout)
-            have = {j.get("name") if isinstance(j, dict) else str(j)
-                    for j in list(jobs.get("detectors", [])) + list(jobs.get("tests", []))}
-            return rtt, [j for j in p.jobs if j not in have]
-
-        started = None
-        try:
-            rtt, missing = probe()
-            problem: Exception | None = None
-        except (VisionError, OSError, TimeoutError) as e:
-            ctx.close()
-            rtt, missing, problem = 0.0, list(p.jobs), e
-        if (problem is not None or missing) and p.start_reference_server:
-            # nothing answers, or a server without our jobs: run the reference server ourselves
-            started = self._start(ctx, p)
-            try:
-                rtt, missing = probe()
-                problem = None
-            except (VisionError, OSError, TimeoutError) as e2:
-                ctx.close()
-                problem = e2
-        if problem is not None:
-            raise vision_failure(problem, self.name)
-        if missing:
-            raise precondition("vision.missing_job", f"the vision system has no job(s) "
-                               f"{', '.join(missing)}", recovery="load the right job file on "
-                               "the vision system", skill=self.name)
-        ctx.event("vision_connected", rtt_s=rtt, started=started)
-        return SkillResult(message="vision system ready",
-                           outputs={"rtt_ms": rtt * 1000, "started": started})
-
-    def _start(self, ctx, p: VisionConnectParams) -> dict:
-        import os
-
-        job_file = p.start_reference_server
-        if not os.path.isabs(job_file):
-            from tasks import __file__ as tasks_init
-
-            cand = os.path.join(os.path.dirname(tasks_init), "examples", job_file)
-            job_file = cand if os.path.exists(cand) else os.path.abspath(job_file)
-        conf = ctx.cell.services.setdefault("vision", {}) if ctx.cell is not None else {}
-        port = p.port if p.port is not None else 0
-        ctx.close()
-        proc, bound = start_reference_server(job_file, port, p.timeout)
-        conf["port"] = bound
-        conf["host"] = "127.0.0.1"
-        return {"pid": proc.pid, "port": bound, "jobs": job_file}

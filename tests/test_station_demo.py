@@ -16,7 +16,7 @@ from rich.console import Console
 
 from aimm.taught import TaughtStore
 from primitives.cell import load_cell
-from skills import vision_pick as vp
+from skills import vision_connect as vc
 from skills.context import SkillContext
 from tasks.loader import load_task
 from tasks.report import production_report, report_lines
@@ -73,12 +73,12 @@ def test_station_demo_by_sim_truth(tmp_path, seed):
         assert "picks: 2, position error (sim truth)" in text and "caps_in_tray pass" in text
     finally:
         cell.close()
-        vp._stop_started()
+        vc._stop_started()
 
 
 def test_vision_connect_replaces_a_server_without_the_jobs(tmp_path):
     """Something else answers on the configured port without our jobs: start our own server."""
-    from skills.vision_pick import VisionConnect, VisionConnectParams
+    from skills.vision_connect import VisionConnect, VisionConnectParams
     from vision_protocol.server import VisionServer
 
     other = VisionServer(None, port=0).start()  # C's example job file: no rotor_caps_sim
@@ -98,7 +98,7 @@ def test_vision_connect_replaces_a_server_without_the_jobs(tmp_path):
     finally:
         cell.close()
         other.stop()
-        vp._stop_started()
+        vc._stop_started()
 
 
 def test_production_report_counts_attempts_and_failed_qc():
