@@ -357,3 +357,20 @@ def test_live_small_move_up_and_back():
         arm.move_linear(T, speed=0.05)
     finally:
         arm.close()
+
+
+def test_a_receive_error_while_moving_is_a_lost_connection(arm, robot):
+    robot.motion_duration = 2.0
+
+    def broken():
+        raise RuntimeError("unable to get state data for specified key: safety_status_bits")
+
+    import threading
+
+    threading_timer = threading.Timer(0.1, lambda: setattr(arm._r, "getSafetyStatusBits", broken))
+    threading_timer.start()
+    with pytest.raises(DeviceError, match="lost during moveL.*state unknown"):
+        arm.move_linear(arm.pose())
+    threading_timer.join()
+    with pytest.raises(DeviceError, match="state unknown"):
+        arm.move_joints(arm.joints())  # refused until a reconnect

@@ -258,8 +258,13 @@ class URArm(Arm):
                 if not self._state_known:
                     raise DeviceError(f"connection to the UR robot lost during {what}; "
                                       "robot state unknown")
-                bits = int(self._r.getSafetyStatusBits())
-                progress = int(self._c.getAsyncOperationProgress())
+                try:
+                    bits = int(self._r.getSafetyStatusBits())
+                    progress = int(self._c.getAsyncOperationProgress())
+                except RuntimeError as e:  # ur_rtde throws when its state buffer is gone
+                    self._state_known, self._lost_reason = False, str(e)
+                    raise DeviceError(f"connection to the UR robot lost during {what} ({e}); "
+                                      "robot state unknown") from None
             msg = safety.stop_message(bits)
             if msg:
                 raise SafetyStopError(f"{what} interrupted by {msg}")
@@ -288,13 +293,19 @@ class URArm(Arm):
         return np.asarray(self._r.getActualQ(), dtype=float)
 
     def stop(self) -> None:
-        # No guard and no lock: stopping must always be attempted, from any thread.
+        # No guard: stopping must always be attempted, from any thread. The lock keeps it from
+        # interleaving with another command on ur_rtde's single command register, but a stop
+        # never waits long for it (a reconnect may hold it for seconds).
         self._stop_requested.set()
+        got = self._lock.acquire(timeout=0.2)
         try:
             self._c.stopL(2.0)
             self._c.stopJ(2.0)
         except RuntimeError:
             pass
+        finally:
+            if got:
+                self._lock.release()
 
     def set_tcp(self, T_flange_tcp) -> None:
         with self._lock:
