@@ -64,3 +64,43 @@ def test_missing_camera_is_a_precondition_failure(cell):
     with pytest.raises(SkillFailure) as e:
         QRCalibrate().run(ctx, p)
     assert e.value.category.value == "precondition" and e.value.code == "device.missing"
+
+
+@pytest.mark.parametrize("broken, code", [("no_depth", "qr.no_depth"),
+                                          ("corners_dark", "qr.no_depth"),
+                                          ("cut", "qr.not_found")])
+def test_depth_and_view_failures_are_categorised(cell, monkeypatch, broken, code):
+    """The camera returns no depth at all / none at the code's corners (seed method) / the code
+    is cut by the image border: a categorised execution failure with an operator message, and
+    no calibrated frame."""
+    import dataclasses
+
+    cam = cell.device("rgbd")
+    real = cam.capture
+
+    def capture():
+        fr = real()
+        depth, color = fr.depth.copy(), fr.color.copy()
+        if broken == "no_depth":
+            depth[:] = 0
+        elif broken == "corners_dark":
+            from aimm.vision.qr import decode_qr
+
+            for u, v in decode_qr(fr.color, refine=False)[0].raw_corners:
+                depth[max(0, int(v) - 4):int(v) + 5, max(0, int(u) - 4):int(u) + 5] = 0
+        else:  # everything right of the code's centre is lost (a cable, a wall)
+            from aimm.vision.qr import decode_qr
+
+            u0 = int(decode_qr(fr.color, refine=False)[0].center[0])
+            color[:, u0:] = 0
+        return dataclasses.replace(fr, color=color, depth=depth)
+
+    monkeypatch.setattr(cam, "capture", capture)
+    ctx = SkillContext(cell)
+    p = QRCalibrateParams(text="AIMM-STATION-A", code_size=0.10, frame="qr_x", timeout=0.3,
+                          frames=2, method="seed" if broken == "corners_dark" else "robust")
+    with pytest.raises(SkillFailure) as e:
+        QRCalibrate().run(ctx, p)
+    assert e.value.code == code and e.value.category.value == "execution"
+    assert e.value.recovery and ("depth" in e.value.recovery or "view" in e.value.recovery)
+    assert not ctx.world_model.is_calibrated("qr_x")

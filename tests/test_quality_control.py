@@ -77,3 +77,41 @@ def test_server_down_is_a_categorised_failure_not_a_hang():
         assert e.value.code == "vision.unavailable" and time.monotonic() - t0 < 20
     finally:
         cell.close()
+
+
+def test_slow_test_on_a_live_server_is_a_timeout_not_a_hang():
+    """The server answers hello and ping, but the QC test takes 3 s against a 0.8 s deadline."""
+    import time
+
+    srv = VisionServer(str(JOBS), port=0)
+    prepare = srv._prepare
+
+    def slow(t, h, payload):  # every job of this server takes 3 s
+        work, _ = prepare(t, h, payload)
+
+        def late():
+            time.sleep(3.0)
+            return work()
+        return late, False
+
+    srv._prepare = slow
+    srv.start()
+    cell = load_cell(seed=4)
+    cell.services["vision"] = {"host": "127.0.0.1", "port": srv.port, "timeout": 0.8}
+    try:
+        ctx = SkillContext(cell)
+        t0 = time.monotonic()
+        with pytest.raises(SkillFailure) as e:
+            QualityControl().run(ctx, QualityControlParams(test="station_cap_present",
+                                                            source="server_camera", camera="",
+                                                            deadline=0.8))
+        assert e.value.code == "vision.timeout" and e.value.category is Category.EXECUTION
+        assert "vision PC" in e.value.recovery and time.monotonic() - t0 < 2.5
+        # the connection was dropped: the next call reconnects and works once the server is fast
+        srv._prepare = prepare
+        r = QualityControl().run(ctx, QualityControlParams(test="station_cap_present",
+                                                            source="server_camera", camera=""))
+        assert r.outputs["status"] == "pass"
+    finally:
+        cell.close()
+        srv.stop()

@@ -127,7 +127,7 @@ def test_slow_server_times_out_without_hanging():
         t0 = time.monotonic()
         with pytest.raises(SkillFailure) as e:
             VisionPick().run(ctx, _line(deadline=0.8))
-        assert e.value.code in ("vision.timeout", "vision.unavailable")
+        assert e.value.code == "vision.timeout" and "in time" in e.value.message
         assert time.monotonic() - t0 < 30
         cell.close()
     finally:
