@@ -12,10 +12,9 @@ from tests.serial_pty import PtyPair
 
 
 def test_crc_matches_published_frames():
-    frame = bytes.fromhex("091003E800030600000000000000")[:-1]
     assert crc16_modbus(bytes.fromhex("091003E8000306000000000000")) == bytes.fromhex("7330")
     assert crc16_modbus(bytes.fromhex("090307D00001")) == bytes.fromhex("85CF")
-    assert len(frame) == 13
+    assert crc16_modbus(b"") == bytes.fromhex("FFFF")  # the init value, low byte first
 
 
 def _regs(data: bytes) -> list[int]:
@@ -140,3 +139,12 @@ def test_si_units_map_to_register_bytes(rig):
     m = MODELS["2f-140"]
     assert m.force_byte(125.0) == 255 and m.speed_byte(0.25) == 255 and m.width_to_position(0.14) == 0
     assert m.position_to_width(m.width_to_position(0.07)) == pytest.approx(0.07, abs=0.7e-3)
+
+
+def test_a_motion_that_never_ends_times_out(rig):
+    emu, grip = rig
+    grip.activate()
+    emu.object_width = None
+    grip.motion_timeout = 0.2
+    with pytest.raises(DeviceError, match="did not finish within 0.2 s"):
+        grip.grasp(0.0, speed=0.02)  # 85 mm at 20 mm/s: 4 s

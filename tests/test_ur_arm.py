@@ -94,7 +94,20 @@ def test_silent_connection_loss_is_detected_and_blocks_commands(arm, robot):
 def test_watchdog_is_configured_and_kicked(arm, robot):
     assert ("setWatchdog", 50.0) in robot.calls
     time.sleep(0.1)
-    assert robot.watchdog_kicks > 0
+    assert robot.watchdog_kicks >= 3  # kicked at twice the configured rate
+    robot.connected = False
+    time.sleep(0.05)
+    kicks = robot.watchdog_kicks
+    time.sleep(0.1)
+    assert robot.watchdog_kicks == kicks  # no kicks to a robot in an unknown state
+
+
+def test_a_failed_end_of_hand_guiding_keeps_motions_refused(arm, robot):
+    arm.start_hand_guiding()
+    robot.connected = False  # endTeachMode answers False
+    with pytest.raises(DeviceError, match="did not end hand-guiding"):
+        arm.stop_hand_guiding()
+    assert arm.status().hand_guiding
 
 
 def test_constructor_failures_are_retried_then_explained(robot):

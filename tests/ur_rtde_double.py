@@ -274,6 +274,8 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
 
         def endTeachMode(self):
             robot.calls.append(("endTeachMode",))
+            if not robot.connected:
+                return False
             robot.freedrive = None
             return True
 
@@ -286,6 +288,8 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
 
         def endFreedriveMode(self):
             robot.calls.append(("endFreedriveMode",))
+            if not robot.connected:
+                return False
             robot.freedrive = None
             return True
 

@@ -340,10 +340,12 @@ class URArm(Arm):
         with self._lock:
             if self._hand_guiding is None:
                 return
-            if tuple(self._hand_guiding) == tuple(FreeAxes.ALL):
-                self._c.endTeachMode()
-            else:
-                self._c.endFreedriveMode()
+            end = (self._c.endTeachMode if tuple(self._hand_guiding) == tuple(FreeAxes.ALL)
+                   else self._c.endFreedriveMode)
+            if not self._send("ending hand-guiding", end):
+                # still free to be pushed around: motions stay refused, the operator is told
+                raise DeviceError("the UR controller did not end hand-guiding; the arm may still be "
+                                  "free: check the teach pendant")
             self._hand_guiding = None
 
     def status(self) -> ArmStatus:
@@ -419,8 +421,8 @@ class URArm(Arm):
         with self._lock:
             try:
                 self.stop_hand_guiding()
-            except RuntimeError:
-                pass
+            except (RuntimeError, DeviceError):
+                pass  # closing goes on; the pendant shows the mode
             for iface in (self._c, self._io, self._r):
                 try:
                     if iface is not None:
