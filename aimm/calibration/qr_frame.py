@@ -355,8 +355,6 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     # corners and centre on the plane
     rays = np.c_[_normalised(K, corners[:, 0], corners[:, 1]), np.ones(4)]
     Pc = rays * (dist / (rays @ n))[:, None]
-    cray = np.r_[_normalised(K, ctr_img[None, 0], ctr_img[None, 1])[0], 1.0]
-    origin = cray * (dist / (cray @ n))
     sides = np.array([np.linalg.norm(Pc[i] - Pc[(i + 1) % 4]) for i in range(4)])
     size_err = float(sides.mean() / code_size - 1.0)
     resid["side_measured_m"] = float(sides.mean())
@@ -385,9 +383,7 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     # centre: mostly the midpoint of the TR-BL diagonal (both finder corners), a little of TL-BR
     origin = 0.8 * 0.5 * (Pc[1] + Pc[3]) + 0.2 * 0.5 * (Pc[0] + Pc[2])
     # in-plane rotation: 2-D Procrustes of the back-projected corners against the model
-    e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e1, e2 = _tangent_basis(n)
     Q = np.c_[(Pc - origin) @ e1, (Pc - origin) @ e2]
     M = model_corners(code_size)[:, :2]
     wq = np.array([1.0, 1.0, 0.25, 1.0])  # BR has no feature of its own: less weight
@@ -405,7 +401,7 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
         raise QRCalibrationError("qr.fit_rejected",
                                  f"corners do not fit a square of the given size (RMS {corner_rms * 1000:.1f} mm)")
     # IPPE: two image-only poses; depth says which one is real
-    ang, reproj = _ippe_check(K, corners, code_size, n_depth)
+    ang, _ = _ippe_check(K, corners, code_size, n_depth)
     resid["ippe_normal_angle_deg"] = ang
     resid["reprojection_rms_px"] = _reprojection_rms(K, T, corners, code_size)
     if ang is not None and ang > prm.max_ippe_angle_deg:

@@ -217,9 +217,8 @@ def decode_qr(image: np.ndarray, *, expected_text: str | None = None, refine: bo
             else:
                 res = _decode_opencv(vimg, backend)
             for text, corners in res:
-                c = corners / scale if scale != 1.0 else corners
-                if scale != 1.0:  # pixel-centre convention survives scaling with this shift
-                    c = (corners + 0.5) / scale - 0.5
+                # pixel-centre convention survives scaling with the half-pixel shift
+                c = (corners + 0.5) / scale - 0.5 if scale != 1.0 else corners
                 if any(d.text == text and np.linalg.norm(d.raw_corners.mean(0) - c.mean(0)) < 0.5 * max(d.side_px, 4)
                        for d in found):
                     continue
@@ -281,8 +280,6 @@ def estimate_modules(gray: np.ndarray, corners: np.ndarray) -> int | None:
             for start_end in (0, 1):  # top row from TL and from TR; left column from TL and BL
                 t = xs if start_end == 0 else 1.0 - xs
                 pts = np.c_[t, np.full_like(t, off)] if along_x else np.c_[np.full_like(t, off), t]
-                if start_end == 1 and along_x:
-                    pass
                 prof = _sample(img, _apply_H(H, pts))
                 dark = prof < mid
                 if not dark[:20].mean() > 0.6:
