@@ -123,11 +123,15 @@ class URArm(Arm):
                 f"cannot connect to the UR robot at {self.host}: {last}. If it is protective- or "
                 "emergency-stopped, clear that on the teach pendant first; check that the robot "
                 "is in remote control and that ports 30004/30003/29999 are reachable") from None
-        if self._watchdog_hz > 0:
-            self._c.setWatchdog(self._watchdog_hz)
-        if not np.allclose(self._tcp, np.eye(4)):
-            self._c.setTcp(T_to_ur(self._tcp))
-        self._read_fresh_state()
+        try:
+            if self._watchdog_hz > 0 and not self._c.setWatchdog(self._watchdog_hz):
+                raise DeviceError(f"the UR robot at {self.host} refused setWatchdog")
+            if not np.allclose(self._tcp, np.eye(4)) and not self._c.setTcp(T_to_ur(self._tcp)):
+                raise DeviceError(f"the UR robot at {self.host} refused setTcp")
+            self._read_fresh_state()
+        except RuntimeError as e:
+            raise DeviceError(f"the UR robot at {self.host} stopped answering while connecting: "
+                              f"{e}") from None
 
     def _read_fresh_state(self) -> None:
         bits = int(self._r.getSafetyStatusBits())

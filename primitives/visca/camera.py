@@ -62,7 +62,9 @@ class ViscaZoomCamera(ZoomCamera):
         from primitives.replay.cell_entry import cell_relative, device_name, fields
 
         f = fields(config, ctx, {"port", "zoom_table", "frames", "address", "zoom_range",
-                                 "baudrate", "zoom_tolerance"})
+                                 "baudrate", "zoom_tolerance", "ack_timeout", "completion_timeout"})
+        timeouts = dict(ack_timeout=f.float("ack_timeout", 1.0, min=0.01),
+                        completion_timeout=f.float("completion_timeout", 10.0, min=0.01))
         port = f.str("port", required=True)
         table_file = f.str("zoom_table", required=True)
         address = f.int("address", 1, min=1, max=7)
@@ -81,7 +83,7 @@ class ViscaZoomCamera(ZoomCamera):
         zr = (int(lo), int(hi)) if rng is None else (int(rng[0]), int(rng[1]))
         return cls(str(port), table.intrinsics_at, frames, address=int(address), zoom_range=zr,
                    calibrated_range=(lo, hi), baudrate=int(baudrate), zoom_tolerance=int(tolerance),
-                   name=device_name(config, ctx, "zoom_camera"))
+                   name=device_name(config, ctx, "zoom_camera"), **timeouts)
 
     # -- wire
     def _read_reply(self, deadline: float) -> protocol.Reply:
