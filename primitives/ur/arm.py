@@ -205,7 +205,8 @@ class URArm(Arm):
         if not self._state_known:
             raise DeviceError(f"connection to the UR robot at {self.host} lost "
                               f"({self._lost_reason or 'unknown reason'}); robot state unknown: "
-                              "no command sent. Check the robot, then reconnect")
+                              "no command sent. Check the robot and the network, then resume the "
+                              "task (a new run reconnects; in-process: URArm.reconnect())")
 
     def _guard(self, motion: bool = False) -> None:
         """Refuse a command, before anything is sent, unless the robot is known to accept it."""
