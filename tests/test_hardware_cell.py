@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 from aimm.cli import main
 from aimm.cli.commands.check_cell import check
@@ -105,6 +107,18 @@ def test_demo_task_runs_unchanged_on_ur_and_robotiq(hw_cell, capsys, tmp_path):
     names = [c[0] for c in robot.motions]
     assert names.count("moveL") >= 8 and "moveJ" in names
     assert emu.requests > 10  # every grasp/open went over the serial line
+
+    # Each grasp happened with the TCP at the taught pick pose, each release at the place pose.
+    def pose_at(t: float) -> np.ndarray:
+        return np.asarray([p for tt, p in robot.trace if tt < t][-1])
+
+    closes = [t for t, c in emu.writes if c.go and c.position > 0]
+    opens = [t for t, c in emu.writes if c.go and c.position == 0 and closes and t > closes[0]]
+    assert len(closes) == 2 and len(opens) >= 2
+    taught = REPO / "taught"
+    for t, name in ((closes[0], "pick_cap1"), (opens[0], "place_tray_1"), (closes[1], "pick_cap2")):
+        want = yaml.safe_load((taught / f"{name}.yaml").read_text())["params"]["pose"]
+        assert np.allclose(pose_at(t)[:3], want[:3], atol=1e-4), name
 
 
 def test_protective_stop_mid_pick_ends_task_with_safety_message(hw_cell, capsys, tmp_path):

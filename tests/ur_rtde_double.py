@@ -167,6 +167,7 @@ class FakeRobot:
         self.program_running = True  # the RTDE control script; a protective stop aborts it
         self.tool_outputs = [False, False]
         self.stopped_at: float | None = None  # time.monotonic() of a scripted protective stop
+        self.trace: list[tuple[float, list[float]]] = []  # (time.monotonic(), TCP pose) per motion
         self._progress = -1  # ur_rtde toggles -1/-2 between consecutive async operations
         self._busy_until = 0.0
 
@@ -219,6 +220,7 @@ class FakeRobot:
             self.q = np.asarray(target, float)
         else:
             self.q = kin.ik_nearest(T_from_ur(target) @ invert(self.tcp), self.q)
+        self.trace.append((time.monotonic(), self.tcp_pose()))
         return True
 
 
