@@ -188,3 +188,47 @@ def test_seed_reads_depth_at_exactly_zbars_corner_pixels(views):
     s = estimate_qr_frame(colors, only, INTR, SIZE, text=TEXT, method="seed")
     assert s.residuals["corner_depth_samples"] == [3, 3, 3, 3]
     assert pose_error(s.T_camera_qr, T)[0] < 0.05
+
+
+def test_intrinsics_of_another_resolution_are_scaled_a_crop_is_refused(views):
+    T, colors, depths = views[0]
+    half = INTR.scaled(0.5, 0.5)  # the same sensor's 640x480 camera_info
+    r = estimate_qr_frame(colors, depths, half, SIZE, text=TEXT)
+    assert pose_error(r.T_camera_qr, T)[0] < 0.002 and "scaled" in r.warnings[0]
+    crop = CameraIntrinsics(1280, 720, INTR.K.copy(), INTR.D.copy())
+    with pytest.raises(QRCalibrationError) as e:
+        estimate_qr_frame(colors, depths, crop, SIZE, text=TEXT)
+    assert e.value.code == "qr.bad_input" and "1280x720" in str(e.value)
+
+
+def test_frame_convention_on_an_independent_render():
+    """A code encoded and warped here (cv2 only, not aimm.vision.synth), turned in its plane by
+    0/90/180/270 deg: the frame's x axis points to the top-right finder, z to the camera."""
+    q = cv2.QRCodeEncoder.create().encode("INDEPENDENT")
+    dark = np.argwhere(q < 128)
+    (r0, c0), (r1, c1) = dark.min(0), dark.max(0)
+    mp, pad = 16, 96
+    code = cv2.resize(q[r0:r1 + 1, c0:c1 + 1], None, fx=mp, fy=mp, interpolation=cv2.INTER_NEAREST)
+    tex = cv2.copyMakeBorder(code, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    n_px, s = code.shape[0], 0.12
+    m = s / n_px  # metres per texture pixel; texture (col, row) -> code plane (x right, y up)
+    A = np.array([[m, 0, -(pad - 0.5 + n_px / 2) * m], [0, -m, (pad - 0.5 + n_px / 2) * m], [0, 0, 1]])
+    K = INTR.K
+    u, v = np.meshgrid(np.arange(INTR.width, dtype=float), np.arange(INTR.height, dtype=float))
+    for k in range(4):
+        R = rot_x(np.pi) @ rot_z(k * np.pi / 2 + 0.2) @ rot_x(0.3)
+        t = np.array([0.04, -0.03, 1.25])
+        S = 3
+        Ks = np.diag([S, S, 1.0]) @ K + np.array([[0, 0, (S - 1) / 2], [0, 0, (S - 1) / 2], [0, 0, 0]])
+        big = cv2.warpPerspective(tex, Ks @ np.c_[R[:, 0], R[:, 1], t] @ A,
+                                  (INTR.width * S, INTR.height * S), borderValue=120)
+        img = cv2.GaussianBlur(cv2.resize(big, (INTR.width, INTR.height), interpolation=cv2.INTER_AREA),
+                               (0, 0), 0.7)
+        nrm = R[:, 2]
+        z = (nrm @ t) / (nrm[0] * (u - K[0, 2]) / K[0, 0] + nrm[1] * (v - K[1, 2]) / K[1, 1] + nrm[2])
+        depth = np.round(z * 1000).astype(np.uint16)
+        color = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        r = estimate_qr_frame([color], [depth], INTR, s, text="INDEPENDENT")
+        Tq = r.T_camera_qr
+        assert Tq[:3, 0] @ R[:, 0] > 0.999 and Tq[:3, 2] @ R[:, 2] > 0.999, k
+        assert np.linalg.norm(Tq[:3, 3] - t) < 0.0015, k

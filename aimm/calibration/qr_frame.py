@@ -189,12 +189,22 @@ def estimate_qr_frame(colors: Sequence[np.ndarray], depths: Sequence[np.ndarray]
             raise QRCalibrationError(
                 "qr.bad_input", f"colour image {c.shape[1]}x{c.shape[0]} is not registered to the "
                                 f"depth image {w}x{h}")
+    scaled_from = None
     if (intrinsics.width, intrinsics.height) != (w, h):
+        # a camera_info of another resolution of the same sensor is scaled; a crop is not that
+        if abs(intrinsics.width * h - intrinsics.height * w) > 0.01 * w * h:
+            raise QRCalibrationError(
+                "qr.bad_input", f"the intrinsics are for {intrinsics.width}x{intrinsics.height}, the "
+                                f"images are {w}x{h} (not the same aspect ratio: cropped?)")
+        scaled_from = (intrinsics.width, intrinsics.height)
         intrinsics = intrinsics.scaled(w / intrinsics.width, h / intrinsics.height)
     if method == "seed":
         res = _seed(colors, depths, intrinsics, code_size, text)
     else:
         res = _robust(colors, depths, intrinsics, code_size, text, params or RobustParams())
+    if scaled_from is not None:
+        res.warnings.insert(0, f"intrinsics for {scaled_from[0]}x{scaled_from[1]} scaled to the "
+                               f"images' {w}x{h}")
     res.compute_s = time.perf_counter() - t0
     return res
 
