@@ -157,3 +157,28 @@ def test_degenerate_orientations_are_reported():
     ds = ProfileDataset(records=recs, sphere_radius=truth["sphere_radius"])
     with pytest.raises(CalibrationError, match="same flange orientation"):
         calibrate_joint(ds)
+
+
+def test_profiles_of_a_moved_sphere_are_refused_and_one_bad_pose_is_named():
+    """The robust loss must not hide inconsistent data: when the poses do not belong to the
+    profiles the joint fit used to explain a few points of each profile with a wrong pose
+    (42 mm off, exit 0); now that is an error naming the records, and a single bad record a
+    warning naming it, the result still accurate."""
+    from aimm.errors import CalibrationError
+
+    recs, truth = synth_calibration_dataset(rng=4, n_translation=8, n_rotation=8)
+    moved = [ProfileRecord(r.phase, r.T_base_flange.copy(), r.points, index=i)
+             for i, r in enumerate(recs)]
+    for rec in moved[8:]:  # the sphere was knocked 4 mm between the two phases
+        rec.T_base_flange[:3, 3] += [0.003, -0.002, 0.0015]
+    ds = ProfileDataset(records=moved, sphere_radius=truth["sphere_radius"])
+    for calibrate in (calibrate_joint, calibrate_seed):
+        with pytest.raises(CalibrationError, match="not consistent with one fixed sphere"):
+            calibrate(ds)
+    one = [ProfileRecord(r.phase, r.T_base_flange.copy(), r.points, index=i)
+           for i, r in enumerate(recs)]
+    one[3].T_base_flange[:3, 3] += [0.004, 0.0, 0.0]  # pose recorded after the arm moved on
+    ds = ProfileDataset(records=one, sphere_radius=truth["sphere_radius"])
+    j = calibrate_joint(ds)
+    assert any("not explained by the result" in w and "record 3 (" in w for w in j.warnings)
+    assert _err(j, truth["T_flange_sensor"])[0] < 0.1e-3

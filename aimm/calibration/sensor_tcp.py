@@ -171,26 +171,68 @@ RADIUS_TOLERANCE = 50e-6  # m: free-radius fits of good data stay within ~15 um
 
 
 def _check_radius_free(ds: ProfileDataset, st: "_Stack", R: float, R_X: np.ndarray,
-                       t: np.ndarray, c: np.ndarray) -> float:
+                       t: np.ndarray, c: np.ndarray, obs: list[CircleObservation],
+                       gate: float) -> float:
     """Re-solve with the radius free; a certified radius that the profiles contradict is an error.
 
     Why: a radius slightly too large still lets every circle fit, and a wrong radius biases the
     whole calibration silently (the seed's residuals grow to millimetres, the joint's bend the
-    pose), so both methods run this test. Returns the free-fit radius.
+    pose), so both methods run this test. It blames the radius only if the free-radius solution
+    explains the clean arcs (else the data are inconsistent, which ``_check_consistency`` says).
+    Returns the free-fit radius.
     """
-    _, _, _, R_free, rr = _joint_solve(st, R, R_X, t, c, "linear", 1.0, fit_radius=True,
-                                       max_nfev=30)
+    R_Xf, tf, cf, R_free, rr = _joint_solve(st, R, R_X, t, c, "linear", 1.0, fit_radius=True,
+                                            max_nfev=30)
     JtJ = rr.jac.T @ rr.jac
     try:
         s2 = float(rr.fun @ rr.fun) / max(len(rr.fun) - 10, 1)
         sd = math.sqrt(max(np.linalg.inv(JtJ)[9, 9] * s2, 0.0))
     except np.linalg.LinAlgError:
         sd = float("inf")
-    if abs(R_free - R) > max(RADIUS_TOLERANCE, 6 * sd):
+    if abs(R_free - R) > max(RADIUS_TOLERANCE, 6 * sd) and not _too_many_unexplained(
+            obs, _unexplained(obs, make_T(R_Xf, tf), cf, R_free, gate)):
         raise SphereRadiusError(
             f"{ds.where_radius()}: sphere_radius {R * 1e3:.3f} mm does not fit the profiles: "
             f"they fit a sphere of {R_free * 1e3:.3f} mm; is the radius (metres) right?")
     return float(R_free)
+
+
+def _unexplained(obs: list[CircleObservation], T_fs: np.ndarray, c: np.ndarray, R: float,
+                 gate: float) -> list[tuple[CircleObservation, float]]:
+    """Clean arcs less than half on the sphere of the solution, with their share on it."""
+    bad = []
+    for o in obs:
+        if o.ok:
+            on = np.abs(point_residuals(T_fs, c, R, o.record)[o.fit.inliers]) < gate
+            if on.mean() < 0.5:
+                bad.append((o, float(on.mean())))
+    return bad
+
+
+def _too_many_unexplained(obs: list[CircleObservation], bad: list) -> bool:
+    return len(bad) > max(1, 0.2 * sum(1 for o in obs if o.ok))
+
+
+def _check_consistency(ds: ProfileDataset, obs: list[CircleObservation], T_fs: np.ndarray,
+                       c: np.ndarray, R: float, gate: float) -> list[str]:
+    """Clean arcs the solution does not explain: warnings, or an error if they are many.
+
+    Why: the robust loss and the re-gating can fit a wrong pose to a few points of each profile
+    when the data are not of one fixed sphere (it moved, the poses belong to other profiles);
+    every clean circle arc is on the sphere if the data are consistent, so most of its points
+    must be inliers of the result.
+    """
+    bad = _unexplained(obs, T_fs, c, R, gate)
+    if not bad:
+        return []
+    lines = ", ".join(f"{ds.where(o.record)} ({f:.0%})" for o, f in bad[:6])
+    msg = (f"{len(bad)} of {sum(1 for o in obs if o.ok)} profiles with a clean arc of the sphere "
+           f"are not explained by the result (share of the arc on the sphere): {lines}")
+    if _too_many_unexplained(obs, bad):
+        raise CalibrationError(f"{ds.yaml_path or 'dataset'}: the profiles are not consistent with "
+                               f"one fixed sphere: {msg}. Did the sphere move, or do the flange "
+                               "poses not belong to these profiles?")
+    return [msg + "; those profiles are outliers (sphere knocked? pose recorded late?)"]
 
 
 def point_residuals(T_fs: np.ndarray, c: np.ndarray, R: float, rec: ProfileRecord) -> np.ndarray:
@@ -399,10 +441,12 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
     candidates.sort(key=lambda x: x[0])
     score, centre_rms, rms_rot, g, R_X, t_X, c, used = candidates[0]
     T_fs = make_T(R_X, t_X)
-    if check_radius:
+    gate = max(10 * float(np.median([o.fit.sigma for o, _ in used])), 100e-6)
+    if check_radius:  # first: a wrong radius also leaves arcs unexplained, this says why
         _check_radius_free(ds, _stack([o.record for o, _ in used], [o.fit.inliers for o, _ in used]),
-                           R, R_X, t_X, c)
-    warnings = _geometry_warnings(obs_all, R)
+                           R, R_X, t_X, c, obs_all, gate)
+    warnings = _check_consistency(ds, obs_all, T_fs, c, R, gate)
+    warnings += _geometry_warnings(obs_all, R)
     per, rms, npts = _per_record(ds, T_fs, c, R, [o for o, _ in used], obs_all)
     return SensorTcpResult(
         method="seed", T_flange_sensor=T_fs, sphere_centre_base=c, sphere_radius=R, rms_m=rms,
@@ -830,8 +874,9 @@ def calibrate_joint(ds: ProfileDataset, *, seed: SensorTcpResult | None = None,
             "pose_corrections_rms_m": float(np.sqrt(np.mean(deltas[:, :3] ** 2))),
         })
     T_fs = make_T(R_X, t)
-    if check_radius:
-        unc["radius_free_fit_m"] = _check_radius_free(ds, st, R, R_X, t, c)
+    if check_radius:  # first: a wrong radius also leaves arcs unexplained, this says why
+        unc["radius_free_fit_m"] = _check_radius_free(ds, st, R, R_X, t, c, obs, gate)
+    warnings += _check_consistency(ds, obs, T_fs, c, R, gate)
     per, rms, npts = _per_record(ds, T_fs, c, R, [r for r, m in zip(recs, masks) if m.sum() > 0],
                                  obs, gate=gate)
     used = sum(1 for m in masks if m.sum() > 0)
