@@ -387,3 +387,35 @@ def test_a_receive_error_while_moving_is_a_lost_connection(arm, robot):
     threading_timer.join()
     with pytest.raises(DeviceError, match="state unknown"):
         arm.move_joints(arm.joints())  # refused until a reconnect
+
+
+@pytest.mark.parametrize("bits, expected", [
+    (1 | 1 << 2, "protective stop"), (1 << 4, "safeguard stop"), (1 << 5, "emergency stop"),
+    (1 << 6, "emergency stop"), (1 << 7 | 1 << 2, "emergency stop"),  # e-stop named first
+    (1 << 8, "safety fault or violation"), (1 << 9, "safety fault"), (1 << 10, "stopped due to safety"),
+    (1, None), (1 | 1 << 1, None), (1 << 3, None)])  # normal, reduced, recovery: may move
+def test_every_stop_bit_has_an_operator_message(bits, expected):
+    from primitives.ur import safety
+
+    msg = safety.stop_message(bits)
+    assert (msg is None) if expected is None else (expected in msg)
+
+
+def test_emergency_stop_while_moving(arm, robot):
+    import threading
+
+    robot.motion_duration = 2.0
+
+    def estop():
+        robot.safety_bits = 1 << 7 | 1 << 5
+        robot.program_running = False
+
+    threading.Timer(0.05, estop).start()
+    with pytest.raises(SafetyStopError, match="moveL interrupted by emergency stop: release"):
+        arm.move_linear(arm.pose())
+    st = arm.status()
+    assert st.emergency_stop and not st.ok and arm.describe()["state"] == "stopped"
+    n = len(robot.motions)
+    with pytest.raises(SafetyStopError):
+        arm.move_linear(arm.pose())
+    assert len(robot.motions) == n
