@@ -182,3 +182,22 @@ def test_profiles_of_a_moved_sphere_are_refused_and_one_bad_pose_is_named():
     j = calibrate_joint(ds)
     assert any("not explained by the result" in w and "record 3 (" in w for w in j.warnings)
     assert _err(j, truth["T_flange_sensor"])[0] < 0.1e-3
+
+
+def test_joint_resolves_the_sign_branch_itself_from_a_wrong_start():
+    """Started on the mirrored y-sign branch (12 mm off), the joint method also tries the other
+    branch and keeps the one that explains the points: the sign needs no operator."""
+    import dataclasses
+
+    from aimm.calibration.sensor_tcp import _mirrored
+
+    recs, truth = synth_calibration_dataset(rng=21, n_translation=10, n_rotation=10)
+    ds = ProfileDataset(records=recs, sphere_radius=truth["sphere_radius"])
+    s = calibrate_seed(ds)
+    R_m, t_m, c_m = _mirrored(s.T_flange_sensor[:3, :3], s.T_flange_sensor[:3, 3],
+                              s.sphere_centre_base, ds.records)
+    wrong = dataclasses.replace(s, T_flange_sensor=make_T(R_m, t_m), sphere_centre_base=c_m)
+    assert _err(wrong, truth["T_flange_sensor"])[0] > 5e-3
+    j = calibrate_joint(ds, seed=wrong)
+    assert j.details["start"] == "seed-mirror"
+    assert _err(j, truth["T_flange_sensor"])[0] < 0.15e-3

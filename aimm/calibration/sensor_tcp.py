@@ -976,8 +976,9 @@ def _uncertainty(res, st: _Stack) -> dict[str, Any]:
 
 
 def calibrate(ds: ProfileDataset, method: str = "joint", **kw: Any) -> SensorTcpResult:
+    """``calibrate_joint`` or ``calibrate_seed`` by name (keyword arguments passed on)."""
     if method == "seed":
-        return calibrate_seed(ds)
+        return calibrate_seed(ds, **kw)
     if method == "joint":
         return calibrate_joint(ds, **kw)
     raise CalibrationError(f"unknown method {method!r} (choose joint or seed)")
