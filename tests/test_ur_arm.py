@@ -210,6 +210,22 @@ def test_the_double_is_checked_against_the_real_pybind_signatures(robot):
                 return True
 
 
+def test_async_progress_of_the_double_is_the_real_status_object(robot):
+    import rtde_control
+
+    c = make_classes(robot).control("h")
+    st0 = c.getAsyncOperationProgressEx()
+    assert isinstance(st0, rtde_control.AsyncOperationStatus) and not st0.isAsyncOperationRunning()
+    robot.motion_duration = 0.2
+    c.moveL(robot.tcp_pose(), 0.1, 0.5, True)
+    st = c.getAsyncOperationProgressEx()
+    assert st.isAsyncOperationRunning() and st.progress() == 0 and c.getAsyncOperationProgress() == 0
+    time.sleep(0.25)
+    done = c.getAsyncOperationProgressEx()
+    assert not done.isAsyncOperationRunning() and done.operationId() != st0.operationId()
+    assert c.getAsyncOperationProgress() == done.operationId() % 2 - 2  # the deprecated -1/-2 toggle
+
+
 def test_out_of_range_speed_is_a_device_error_not_a_traceback(arm, robot):
     with pytest.raises(DeviceError, match="moveL rejected by ur_rtde.*not within"):
         arm.move_linear(arm.pose(), speed=10.0)

@@ -150,6 +150,12 @@ except ImportError:  # pragma: no cover - ur_rtde is a core dependency
     _RealControl = _RealReceive = _RealIO = None
 
 
+try:
+    from rtde_control import AsyncOperationStatus as _AsyncStatus  # the real status object
+except ImportError:  # pragma: no cover
+    _AsyncStatus = None
+
+
 class FakeRobot:
     def __init__(self) -> None:
         self.q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
@@ -168,7 +174,7 @@ class FakeRobot:
         self.tool_outputs = [False, False]
         self.stopped_at: float | None = None  # time.monotonic() of a scripted protective stop
         self.trace: list[tuple[float, list[float]]] = []  # (time.monotonic(), TCP pose) per motion
-        self._progress = -1  # ur_rtde toggles -1/-2 between consecutive async operations
+        self._operation_id = 0  # counts asynchronous operations, 7 bits as on the controller
         self._busy_until = 0.0
 
     @property
@@ -178,11 +184,20 @@ class FakeRobot:
     def tcp_pose(self) -> list[float]:
         return T_to_ur(kin.fk(self.q) @ self.tcp)
 
+    def async_status_value(self) -> int:
+        """The controller's async register: bit 15 running, bits 0-14 progress, 24-30 op id
+        (layout read off rtde_control.AsyncOperationStatus itself)."""
+        running = time.monotonic() < self._busy_until
+        return (self._operation_id & 0x7F) << 24 | (0x8000 if running else 0)
+
     def async_progress(self) -> int:
-        return 0 if time.monotonic() < self._busy_until else self._progress
+        """What the deprecated getAsyncOperationProgress derives from that register."""
+        if time.monotonic() < self._busy_until:
+            return 0
+        return self._operation_id % 2 - 2  # toggles -1/-2 between consecutive operations
 
     def _finish_async(self) -> None:
-        self._progress = -2 if self._progress == -1 else -1
+        self._operation_id += 1
         self._busy_until = time.monotonic() + self.motion_duration
 
     def stop_motion(self) -> None:
@@ -247,6 +262,9 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
 
         def getAsyncOperationProgress(self):
             return robot.async_progress()
+
+        def getAsyncOperationProgressEx(self):
+            return _AsyncStatus(robot.async_status_value())
 
         def stopL(self, a=10.0, asynchronous=False):
             robot.calls.append(("stopL", a))

@@ -9,7 +9,7 @@ What this module guards against, all reported by users of ur_rtde:
 - after a connection loss the robot's state is unknown: no command is sent until ``reconnect()``
   has succeeded and a fresh status has been read;
 - a blocking moveL/moveJ holds the calling thread inside C++ until the motion ends, so Ctrl-C
-  could not stop the arm: motions are sent asynchronously and polled, which keeps the caller
+  could not stop the arm: motions are sent asynchronously and polled (getAsyncOperationProgressEx), which keeps the caller
   responsive (``stop()`` from a signal handler or another thread ends the motion) and notices a
   protective stop or a dropped connection while the arm moves.
 AIMM never clears a protective stop or e-stop itself.
@@ -252,7 +252,7 @@ class URArm(Arm):
         with self._lock:
             self._guard(motion=True)
             self._stop_requested.clear()
-            before = int(self._c.getAsyncOperationProgress())
+            _, before = self._async_state()
             ok = self._send(what, send)
         self._after(ok, what)
         deadline = time.monotonic() + self._motion_timeout
@@ -265,7 +265,7 @@ class URArm(Arm):
                                       "robot state unknown")
                 try:
                     bits = int(self._r.getSafetyStatusBits())
-                    progress = int(self._c.getAsyncOperationProgress())
+                    running, op_id = self._async_state()
                 except RuntimeError as e:  # ur_rtde throws when its state buffer is gone
                     self._state_known, self._lost_reason = False, str(e)
                     raise DeviceError(f"connection to the UR robot lost during {what} ({e}); "
@@ -273,13 +273,27 @@ class URArm(Arm):
             msg = safety.stop_message(bits)
             if msg:
                 raise SafetyStopError(f"{what} interrupted by {msg}")
-            if progress < 0 and progress != before:
+            if not running and op_id != before:  # a new operation ran and has ended
                 return
             if time.monotonic() > deadline:
                 self.stop()
                 raise DeviceError(f"{what} did not finish within {self._motion_timeout:.0f} s; "
                                   "the arm was stopped")
             time.sleep(self._poll_period)
+
+    def _async_state(self) -> tuple[bool, int]:
+        """(running, operation id) of the controller's asynchronous operation.
+
+        getAsyncOperationProgressEx is the non-deprecated form; the id changes with every
+        operation, so even a motion too short to be seen running is seen to have ended. Older
+        ur_rtde: the deprecated value, which is >= 0 while running and toggles -1/-2 per operation.
+        """
+        ex = getattr(self._c, "getAsyncOperationProgressEx", None)
+        if ex is not None:
+            st = ex()
+            return bool(st.isAsyncOperationRunning()), int(st.operationId())
+        p = int(self._c.getAsyncOperationProgress())
+        return p >= 0, p
 
     def move_joints(self, q, speed: float = 1.05, acceleration: float = 1.4) -> None:
         target = [float(v) for v in np.asarray(q).reshape(6)]
