@@ -136,3 +136,30 @@ def test_slow_server_times_out_without_hanging():
         for c in held:
             c.close()
         lst.close()
+
+
+def test_teach_by_hand_guiding_then_execute(server):
+    """Table 1's parameters taught by guiding the arm (scripted operator): search start and end,
+    the feature touched (detection height), the grasp shown on a part (grasp height and the
+    camera-mount offset); the taught skill then picks a cap within 2 mm of the truth."""
+    from primitives.operator.scripted import ScriptedOperator
+
+    script = [{"guide": [0.20, -0.594, 0.25, *DOWN]}, {"guide": [0.50, -0.594, 0.25, *DOWN]},
+              {"guide": {"object": "cap1", "dz": 0.0075}},  # TCP on the cap's top face
+              {"guide": {"object": "cap1", "dz": 0.0}}]  # open gripper around the cap
+    cell, ctx = _ctx(server.port)
+    ctx.operator = ScriptedOperator(script)
+    ctx.options.update(job="rotor_caps_sim", camera="zoom")
+    w = cell.world
+    p = VisionPick().run_teach(ctx)
+    top = w.T_base_obj("cap1")[2, 3] + 0.0075
+    assert abs(p.detection_height - top) < 0.002 and abs(p.grasp_height - (top - 0.0075)) < 0.002
+    assert p.start[:3] == pytest.approx([0.20, -0.594, 0.25], abs=2e-3)
+    assert p.end[:3] == pytest.approx([0.50, -0.594, 0.25], abs=2e-3)
+    assert 0 < np.hypot(*p.offset) < 0.02 and p.job == "rotor_caps_sim"
+    truth = {o.name: w.T_base_obj(o.name)[:3, 3].copy() for o in w.scene.with_tag("rotor_cap")}
+    r = VisionPick().run(ctx, p.model_copy(update={"object": "cap"}))
+    q = np.asarray(r.outputs["T_base_grasp"])[:3, 3]
+    err = min(np.linalg.norm(q[:2] - t[:2]) for t in truth.values())
+    assert err < 0.002 and w.held()
+    cell.close()
