@@ -81,7 +81,9 @@ def test_missing_completion_means_untrusted_intrinsics(rig):
         cam.intrinsics()
     with pytest.raises(DeviceError, match="never reported completion"):
         cam.capture()
+    n = len(emu.commands)
     cam.set_zoom(9000)  # a zoom command that completes makes them trusted again
+    assert emu.commands[n] == protocol.if_clear()  # the stuck command was cleared first
     assert cam.intrinsics().fx == pytest.approx(800 + 9000 * 0.25)
 
 

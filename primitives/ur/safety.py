@@ -23,7 +23,6 @@ PROTECTIVE = 1 << 2
 SAFEGUARD = 1 << 4
 EMERGENCY = (1 << 5) | (1 << 6) | (1 << 7)
 FAULTS = (1 << 8) | (1 << 9)
-STOPPED = PROTECTIVE | SAFEGUARD | EMERGENCY | FAULTS | (1 << 10)
 
 
 def describe(bits: int) -> list[str]:

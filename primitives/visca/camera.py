@@ -131,6 +131,11 @@ class ViscaZoomCamera(ZoomCamera):
             self._flush_frames = True
             self._buf.clear()
             self._ser.reset_input_buffer()
+            if self._pending is not None:
+                # an earlier zoom never completed: IF_Clear empties the camera's command buffers
+                # so the new command is not refused (buffer full) or cancelled behind it
+                self._ser.write(protocol.if_clear(self.address))
+                self._expect(("completion",), self.ack_timeout)
             self._pending = position
             self._ser.write(protocol.zoom_direct(position, self.address))
             try:
@@ -224,6 +229,11 @@ class ViscaZoomCamera(ZoomCamera):
                 "rom": f"0x{p[4]:02X}{p[5]:02X}"}
 
     def close(self) -> None:
+        if self._pending is not None and self._ser.is_open:
+            try:
+                self._ser.write(protocol.zoom_stop(self.address))  # leave the lens at rest
+            except serial.SerialException:
+                pass
         self._ser.close()
         if self._frames:
             self._frames.close()

@@ -74,8 +74,11 @@ class ViscaEmulator:
                 self._reply(b"\x51")
         elif body == b"\x09\x04\x47":
             self._reply(b"\x50" + protocol.nibbles(self.position))
-        elif body == b"\x01\x00\x01":
+        elif body == b"\x01\x00\x01":  # IF_Clear
             self._reply(b"\x50")
+        elif body == b"\x01\x04\x07\x00":  # zoom stop
+            self._reply(b"\x41")
+            self._reply(b"\x51")
         elif body == b"\x09\x00\x02":
             self._reply(b"\x50" + self.version)
         else:
