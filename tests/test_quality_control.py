@@ -115,3 +115,24 @@ def test_slow_test_on_a_live_server_is_a_timeout_not_a_hang():
     finally:
         cell.close()
         srv.stop()
+
+
+def test_teach_robot_camera_pose_and_server_camera(env):
+    """Teach: the robot camera's view is hand-guided and recorded, then the taught test runs and
+    passes from it; a server-camera test records no pose; no test name is a precondition."""
+    from primitives.operator.scripted import ScriptedOperator
+
+    _, cell = env
+    ctx = SkillContext(cell, operator=ScriptedOperator([{"guide": OVER_CAPS}]))
+    ctx.options.update(test="caps_in_tray", camera="zoom")
+    p = QualityControl().run_teach(ctx)
+    assert p.source == "robot_camera" and p.pose[:3] == pytest.approx(OVER_CAPS[:3], abs=2e-3)
+    assert QualityControl().run(ctx, p).outputs["status"] == "pass"
+    ctx.options.clear()
+    ctx.options.update(test="station_cap_present", source="server_camera")
+    p = QualityControl().run_teach(ctx)
+    assert p.source == "server_camera" and p.pose is None
+    ctx.options.clear()
+    with pytest.raises(SkillFailure) as e:
+        QualityControl().run_teach(ctx)
+    assert e.value.code == "qc.teach_needs_test"
