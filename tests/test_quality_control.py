@@ -74,7 +74,7 @@ def test_server_down_is_a_categorised_failure_not_a_hang():
         with pytest.raises(SkillFailure) as e:
             QualityControl().run(SkillContext(cell), QualityControlParams(
                 test="caps_in_tray", source="server_camera", camera="", deadline=1.0))
-        assert e.value.code == "vision.unavailable" and time.monotonic() - t0 < 20
+        assert e.value.code == "vision.unavailable" and time.monotonic() - t0 < 10
     finally:
         cell.close()
 
