@@ -128,7 +128,7 @@ def test_slow_server_times_out_without_hanging():
         with pytest.raises(SkillFailure) as e:
             VisionPick().run(ctx, _line(deadline=0.8))
         assert e.value.code == "vision.timeout" and "in time" in e.value.message
-        assert time.monotonic() - t0 < 10  # 1 s deadline: seconds, not a hang
+        assert time.monotonic() - t0 < 10  # 0.8 s deadline: seconds, not a hang
         cell.close()
     finally:
         stop.set()
