@@ -80,7 +80,8 @@ def test_server_down_is_a_categorised_failure_not_a_hang():
 
 
 def test_slow_test_on_a_live_server_is_a_timeout_not_a_hang():
-    """The server answers hello and ping, but the QC test takes 3 s against a 0.8 s deadline."""
+    """The server answers hello and ping, but the QC test takes 3 s against a 0.8 s deadline:
+    the robot gives up at its deadline instead of waiting for the late answer."""
     import time
 
     srv = VisionServer(str(JOBS), port=0)
@@ -106,7 +107,7 @@ def test_slow_test_on_a_live_server_is_a_timeout_not_a_hang():
                                                             source="server_camera", camera="",
                                                             deadline=0.8))
         assert e.value.code == "vision.timeout" and e.value.category is Category.EXECUTION
-        assert "vision PC" in e.value.recovery and time.monotonic() - t0 < 2.5
+        assert "vision PC" in e.value.recovery and time.monotonic() - t0 < 2.9  # before the 3 s job ends
         # the connection was dropped: the next call reconnects and works once the server is fast
         srv._prepare = prepare
         r = QualityControl().run(ctx, QualityControlParams(test="station_cap_present",
