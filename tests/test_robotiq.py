@@ -148,3 +148,20 @@ def test_a_motion_that_never_ends_times_out(rig):
     grip.motion_timeout = 0.2
     with pytest.raises(DeviceError, match="did not finish within 0.2 s"):
         grip.grasp(0.0, speed=0.02)  # 85 mm at 20 mm/s: 4 s
+
+
+def test_stroke_calibration_makes_widths_exact(rig):
+    emu, grip = rig
+    emu.open_limit, emu.closed_limit = 3, 229  # this gripper's fingers touch at 229, open at 3
+    emu.object_width = None
+    grip.activate()
+    assert grip.open().width == pytest.approx(0.085 * (1 - 3 / 227), abs=1e-4)  # nominal: 1.1 mm off
+    assert grip.calibrate_stroke() == (3, 229)
+    assert grip.open().width == pytest.approx(0.085, abs=1e-6)
+    assert grip.grasp(0.0).width == pytest.approx(0.0, abs=1e-6)
+    emu.object_width = 0.030
+    grip.open()
+    res = grip.grasp(0.0)
+    assert res.object_detected and res.width == pytest.approx(0.030, abs=0.4e-3)
+    with pytest.raises(DeviceError, match="something is between the fingers"):
+        grip.calibrate_stroke()

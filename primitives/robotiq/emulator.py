@@ -34,6 +34,9 @@ class GripperEmulator:
         self.baudrate = baudrate
         self.model = MODELS[model]
         self.object_width = object_width  # m; None = nothing between the fingers
+        # register positions the fingers physically reach: fully open, and touching (a real 2F
+        # is a few counts off the model's nominal 0 / 227, e.g. 3 / 229)
+        self.open_limit, self.closed_limit = 0, self.model.closed_position
         self.fault = 0
         self.fault_persists = False  # True: the cause stays (a jam), a reset does not clear it
         self.activation_time = 0.05  # s (a real one takes ~1-2 s, a full stroke; short for tests)
@@ -58,14 +61,15 @@ class GripperEmulator:
         cmd = self._cmd
         if not (cmd.activate and cmd.go and self._activated()):
             return
-        target = float(cmd.position)
+        target = float(min(max(cmd.position, self.open_limit), self.closed_limit))
         if self._obj in (ObjectStatus.CONTACT_CLOSING, ObjectStatus.CONTACT_OPENING):
             return
         rate = self.model.speed_of(cmd.speed) / self.model.stroke * self.model.closed_position
         step = rate * dt
         stop_at = None
-        if self.object_width is not None:
-            stop_at = self.model.width_to_position(self.object_width)
+        if self.object_width is not None:  # where this gripper's fingers meet the object
+            frac = 1.0 - min(max(self.object_width / self.model.stroke, 0.0), 1.0)
+            stop_at = self.open_limit + frac * (self.closed_limit - self.open_limit)
         if target > self._pos:  # closing
             new = min(self._pos + step, target)
             if stop_at is not None and self._pos <= stop_at <= new and stop_at < target:

@@ -31,7 +31,8 @@ class RobotiqGripper(Gripper):
     def __init__(self, port: str, *, model: str = "2f-85", slave: int = DEFAULT_SLAVE,
                  baudrate: int = 115200, timeout: float = 0.3, retries: int = 2,
                  activation_timeout: float = 5.0, motion_timeout: float = 5.0,
-                 poll_interval: float = 0.01, name: str = "gripper") -> None:
+                 poll_interval: float = 0.01, position_range: tuple[int, int] | None = None,
+                 name: str = "gripper") -> None:
         from pymodbus.client import ModbusSerialClient
 
         if model not in MODELS:
@@ -50,13 +51,17 @@ class RobotiqGripper(Gripper):
                                           stopbits=1, timeout=timeout, retries=retries,
                                           trace_packet=self._trace)
         self._last_command = Command(activate=False)
+        # register positions of this gripper fully open / fingers touching (calibrate_stroke);
+        # None: the model's nominal linear mapping
+        self.position_range = None if position_range is None else (int(position_range[0]),
+                                                                   int(position_range[1]))
 
     @classmethod
     def from_config(cls, config: dict, ctx: Any) -> "RobotiqGripper":
         from primitives.replay.cell_entry import device_name, fields
 
         f = fields(config, ctx, {"port", "model", "slave", "baudrate", "timeout", "retries",
-                                 "activation_timeout", "motion_timeout"})
+                                 "activation_timeout", "motion_timeout", "position_range"})
         port = f.str("port", required=True)
         kwargs = dict(model=f.str("model", "2f-85", choices=sorted(MODELS)),
                       slave=f.int("slave", DEFAULT_SLAVE, min=1, max=247),
@@ -64,6 +69,10 @@ class RobotiqGripper(Gripper):
                       timeout=f.float("timeout", 0.3, min=0.01), retries=f.int("retries", 2, min=0),
                       activation_timeout=f.float("activation_timeout", 5.0, min=0.1),
                       motion_timeout=f.float("motion_timeout", 5.0, min=0.1))
+        rng = f.vector("position_range", 2)
+        if rng is not None and not 0 <= rng[0] < rng[1] <= 255:
+            f.add("position_range", "position_range: expected [open, closed] with 0 <= open < closed <= 255")
+        kwargs["position_range"] = None if rng is None else (int(rng[0]), int(rng[1]))
         f.raise_if_problems()
         return cls(str(port), name=device_name(config, ctx, "gripper"), **kwargs)
 
@@ -138,16 +147,49 @@ class RobotiqGripper(Gripper):
             self._check_fault(st)
             if st.position_request == position and st.object != ObjectStatus.MOVING:
                 detected = st.object in (ObjectStatus.CONTACT_CLOSING, ObjectStatus.CONTACT_OPENING)
-                return GraspResult(detected, self.model.position_to_width(st.position))
+                return GraspResult(detected, self.width_of(st.position))
             if time.monotonic() > deadline:
                 raise DeviceError(f"gripper motion did not finish within {self.motion_timeout:.1f} s")
             time.sleep(self.poll_interval)
+
+    def width_of(self, position: int) -> float:
+        """Finger opening (m) at a register position, per this gripper's measured stroke."""
+        if self.position_range is None:
+            return self.model.position_to_width(position)
+        lo, hi = self.position_range
+        frac = (min(max(position, lo), hi) - lo) / (hi - lo)
+        return (1.0 - frac) * self.model.stroke
+
+    def position_for(self, width: float) -> int:
+        if self.position_range is None:
+            return self.model.width_to_position(width)
+        lo, hi = self.position_range
+        frac = 1.0 - min(max(width / self.model.stroke, 0.0), 1.0)
+        return int(round(lo + frac * (hi - lo)))
+
+    def calibrate_stroke(self) -> tuple[int, int]:
+        """Open fully, close fully on nothing, and keep the two register positions reached.
+
+        Why: the nominal mapping assumes every gripper touches at the same register value; real
+        ones differ by a few counts (~0.4 mm each). The fingers close completely: the operator
+        must make sure nothing is between them. Returns (open, closed) for the cell file
+        (``position_range``)."""
+        self._move(0, 0.15, 20.0)
+        lo = self.read_status().position
+        res = self._move(255, 0.15, 20.0)
+        if res.object_detected:
+            raise DeviceError("stroke calibration: something is between the fingers; remove it")
+        hi = self.read_status().position
+        if hi - lo < 100:
+            raise DeviceError(f"stroke calibration: implausible stroke {lo}..{hi}")
+        self.position_range = (lo, hi)
+        return lo, hi
 
     def open(self, speed: float = 0.1, force: float = 20.0) -> GraspResult:
         return self._move(0, speed, force)
 
     def grasp(self, width: float = 0.0, speed: float = 0.1, force: float = 40.0) -> GraspResult:
-        return self._move(self.model.width_to_position(width), speed, force)
+        return self._move(self.position_for(width), speed, force)
 
     def status(self) -> GripperStatus:
         st = self.read_status()
@@ -155,7 +197,7 @@ class RobotiqGripper(Gripper):
                              moving=st.going and st.object == ObjectStatus.MOVING,
                              object_detected=st.object in (ObjectStatus.CONTACT_CLOSING,
                                                            ObjectStatus.CONTACT_OPENING),
-                             width=self.model.position_to_width(st.position),
+                             width=self.width_of(st.position),
                              fault=st.fault_message)
 
     def describe(self) -> dict:
