@@ -177,14 +177,20 @@ def _hand_written_scans(root, T_true: np.ndarray) -> None:
     write("tube", poses, ["nominal_diameter: 0.0603"], cyl=(p0, a, r), plane_z=p0[2] - r)
 
 
-def test_cli_measure_on_hand_written_scans(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def hand_scans(tmp_path_factory):
     from scipy.spatial.transform import Rotation
 
     T_true = np.eye(4)
     T_true[:3, :3] = Rotation.from_euler("xyz", [4, -7, 95], degrees=True).as_matrix()
     T_true[:3, 3] = [0.035, -0.012, 0.062]
-    _hand_written_scans(tmp_path, T_true)
-    s0, s1, tube = (str(tmp_path / n) for n in ("sphere0", "sphere1", "tube"))
+    root = tmp_path_factory.mktemp("scans")
+    _hand_written_scans(root, T_true)
+    return root
+
+
+def test_cli_measure_on_hand_written_scans(hand_scans, capsys):
+    s0, s1, tube = (str(hand_scans / n) for n in ("sphere0", "sphere1", "tube"))
     assert main(["measure", "sphere", s0, s1, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["comparison"]["centre_difference_m"] <= 0.07e-3
@@ -201,3 +207,15 @@ def test_cli_measure_on_hand_written_scans(tmp_path, capsys):
     import re
 
     assert "np.float64" not in text and re.search(r"axis point \((449\.99|450\.00)\d, ", text)
+
+
+def test_wrong_shape_is_an_error_not_a_number(hand_scans, capsys):
+    """A cylinder asked of a sphere scan used to come back as a 31.7 m 'cylinder' (the table) or,
+    with the nominal, 57.9 mm at 416 um RMS; a sphere of a tube as 38.8 mm at 3.4 mm RMS."""
+    sphere, tube = str(hand_scans / "sphere0"), str(hand_scans / "tube")
+    assert main(["measure", "cylinder", sphere, "--json"]) == 1
+    assert "no cylinder in the points" in capsys.readouterr().err
+    assert main(["measure", "cylinder", sphere, "--nominal-diameter", "0.0603"]) == 1
+    assert "the scan points are not a cylinder: RMS" in capsys.readouterr().err
+    assert main(["measure", "sphere", tube, "--nominal-radius", "0.0127"]) == 1
+    assert "no sphere in the points" in capsys.readouterr().err

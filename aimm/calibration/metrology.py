@@ -85,6 +85,20 @@ def scan_points_base(records: list[ProfileRecord], T_flange_sensor: np.ndarray) 
 
 
 SCAN_THRESHOLD = 2e-4  # m, RANSAC band: well above profile noise + TCP error, below shape sizes
+MAX_FIT_RMS = 1e-4  # m: a real shape fits to profile noise + pose errors (10-30 um)
+
+
+def _check_fit(shape: str, rms: float, inliers: int, size: float, nominal: float | None,
+               what: str) -> None:
+    """A fit that is not a measurement is an error, not a number (wrong shape, wrong TCP)."""
+    if rms > MAX_FIT_RMS:
+        raise CalibrationError(
+            f"the scan points are not a {shape}: RMS {rms * 1e6:.0f} um over {inliers} inlier "
+            f"points (a real {shape} fits within {MAX_FIT_RMS * 1e6:.0f} um); wrong shape, or "
+            "wrong TCP?")
+    if nominal is not None and not 0.8 * nominal <= size <= 1.2 * nominal:
+        raise CalibrationError(f"the fitted {what} {size * 1e3:.3f} mm is not within 20 % of the "
+                               f"nominal {nominal * 1e3:.3f} mm: is this the right part?")
 
 
 def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
@@ -106,6 +120,7 @@ def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
         sd = np.sqrt(np.clip(np.diag(f.cov), 0, None))
         std_c = sd[:3]
         std_r = None if fixed_radius else float(sd[3])
+    _check_fit("sphere", f.rms, f.n_inliers, f.radius, nominal_radius, "radius")
     return SphereMeasurement(centre=f.centre, radius=f.radius, rms_m=f.rms, points=len(P),
                              inliers=f.n_inliers, std_centre_m=std_c, std_radius_m=std_r,
                              nominal_radius=nominal_radius)
@@ -129,6 +144,7 @@ def measure_cylinder(records: list[ProfileRecord], T_flange_sensor: np.ndarray, 
         f = fit_cylinder(P, radius_range=rr, threshold=SCAN_THRESHOLD)
     except FitError as e:
         raise CalibrationError(f"cylinder fit failed: {e}") from None
+    _check_fit("cylinder", f.rms, f.n_inliers, f.diameter, nominal_diameter, "diameter")
     return CylinderMeasurement(point=f.point, axis=f.axis, diameter=f.diameter, rms_m=f.rms,
                                points=len(P), inliers=f.n_inliers,
                                nominal_diameter=nominal_diameter)

@@ -426,6 +426,12 @@ def fit_sphere(points: np.ndarray, *, radius: float | None = None, threshold: fl
                 break
             inl = new
             x, J = refine(x, P[inl], "linear", 1.0)
+    lo, hi = radius_range if radius_range is not None else (0.0, float(
+        np.linalg.norm(P.max(axis=0) - P.min(axis=0))))
+    if radius is None and not 0.9 * lo <= x[3] <= 1.1 * hi:
+        # the refinement left the range the search allowed: a plane or another shape, not this
+        raise FitError(f"no sphere in the points: the best fit (radius {x[3] * 1e3:.3f} mm) is "
+                       f"outside the radius range {lo * 1e3:.3f}-{hi * 1e3:.3f} mm")
     res = np.linalg.norm(P[inl] - x[:3], axis=1) - x[3]
     dof = max(len(res) - J.shape[1], 1)
     s2 = float(res @ res) / dof
@@ -555,6 +561,10 @@ def fit_cylinder(points: np.ndarray, *, radius: float | None = None,
             break
         inl = new
         pt, d, r = refine(pt, d, r, P0[inl], "linear", 1.0)
+    if radius is None and not 0.9 * r_lo <= r <= 1.1 * r_hi:
+        # the refinement left the range the search allowed: a plane or another shape, not this
+        raise FitError(f"no cylinder in the points: the best fit (radius {r * 1e3:.3f} mm) is "
+                       f"outside the radius range {r_lo * 1e3:.3f}-{r_hi * 1e3:.3f} mm")
     res = _cyl_dist(P0[inl], pt, d) - r
     # report the axis point closest to the inlier centroid, in the caller's frame
     m = P0[inl].mean(axis=0)
