@@ -232,3 +232,41 @@ def test_frame_convention_on_an_independent_render():
         Tq = r.T_camera_qr
         assert Tq[:3, 0] @ R[:, 0] > 0.999 and Tq[:3, 2] @ R[:, 2] > 0.999, k
         assert np.linalg.norm(Tq[:3, 3] - t) < 0.0015, k
+
+
+def _png_bytes(a: np.ndarray) -> bytes:
+    """A PNG written by hand (zlib + struct, no OpenCV): 8-bit RGB or 16-bit grey, big-endian."""
+    import struct
+    import zlib
+
+    h, w = a.shape[:2]
+    if a.ndim == 3:
+        color_type, depth, rows = 2, 8, a.astype(np.uint8)
+    else:
+        color_type, depth, rows = 0, 16, a.astype(">u2")
+    raw = b"".join(b"\x00" + rows[y].tobytes() for y in range(h))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, depth, color_type, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+
+
+def test_cli_on_pngs_written_without_opencv(tmp_path, views, capsys):
+    T, colors, depths = views[1]
+    cp, dp = [], []
+    for i, (c, d) in enumerate(zip(colors, depths)):
+        cp.append(tmp_path / f"rgb{i}.png")
+        cp[-1].write_bytes(_png_bytes(c[..., ::-1]))  # RGB order, as other tools write it
+        dp.append(tmp_path / f"depth{i}.png")
+        dp[-1].write_bytes(_png_bytes(d))
+    ci = tmp_path / "camera_info.yaml"
+    save_camera_info(ci, INTR)
+    assert np.array_equal(cv2.imread(str(dp[0]), cv2.IMREAD_UNCHANGED), depths[0])
+    rc = main(["calibrate", "qr", "--color", *map(str, cp), "--depth", *map(str, dp),
+               "--intrinsics", str(ci), "--code-size", str(SIZE), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["text"] == TEXT and out["frames_used"] == 3
+    dt, dr = pose_error(np.array(out["T_camera_qr"]), T)
+    assert dt < 0.002 and np.degrees(dr) < 0.2
