@@ -65,6 +65,8 @@ def test_csv_with_extra_columns_and_invalid_points(tmp_path):
     p.write_text("x,z\n12.0,95.0\n")
     with pytest.raises(InputFileError, match="millimetres"):
         load_profile_csv(p)
+    p.write_bytes("\ufeffX,Z\r\n0.001,0.1\r\n0.002,0.1\r\n".encode())  # a spreadsheet export
+    assert np.allclose(load_profile_csv(p), [[0.001, 0.1], [0.002, 0.1]])
 
 
 def test_cli_json_on_written_dataset(dataset, synth, capsys):

@@ -100,7 +100,7 @@ def load_profile_csv(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # -sig: spreadsheet exports start with a BOM
     except FileNotFoundError:
         raise InputFileError.at(path, "profile file not found") from None
     except (OSError, UnicodeDecodeError) as e:
