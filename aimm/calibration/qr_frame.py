@@ -333,7 +333,8 @@ def _robust(colors, depths, K: CameraIntrinsics, code_size: float, text: str | N
     if n @ np.array([0, 0, 1.0]) > 0:  # face the camera
         n, dist = -n, -dist
     resid = {"plane_rms_m": rms, "plane_sigma_expected_m": sigma_exp, "inlier_fraction": frac,
-             "depth_points": n_pts, "depth_inliers": int(inl.sum())}
+             "depth_readings": n_pts, "depth_pixels": int(len(P)),
+             "depth_inliers": int(inl.sum())}  # pixels (readings averaged per pixel)
     if frac < prm.min_inlier_fraction:
         raise QRCalibrationError("qr.fit_rejected",
                                  f"depth on the code is not one plane (only {frac:.0%} inliers)")
