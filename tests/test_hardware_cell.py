@@ -141,6 +141,21 @@ def test_protective_stop_mid_pick_ends_task_with_safety_message(hw_cell, capsys,
     assert emu.writes[-1][1].go and emu.writes[-1][1].position > 0  # last command: the grasp
 
 
+def test_a_part_dropped_on_the_retreat_fails_the_pick_postcondition(hw_cell, capsys, tmp_path):
+    cell, robot, emu = hw_cell
+    robot.on_motion = lambda n: emu.drop() if n == 4 else None  # 4th motion: the pick's retreat
+    answers = tmp_path / "operator.yaml"
+    answers.write_text("- abort\n")  # when the retry finds nothing, the operator stops the task
+    code, summary = run_json(capsys, "run", str(TASK), "--cell", str(cell), "--json",
+                             "--log-dir", str(tmp_path / "runs"), "--operator-script", str(answers))
+    assert code != 0 and summary["status"] != "completed"
+    assert summary["stopped_at"] == "cap1_pick"
+    log = (tmp_path / "runs").rglob("*")
+    text = " ".join(p.read_text(errors="replace") for p in log if p.is_file())
+    assert "pick.lost_object" in text  # seen through gOBJ over the serial line, after the retreat
+    assert summary["failure"]["code"] == "pick.no_object"  # the retry closed on nothing: no part
+
+
 def test_teach_with_the_tool_button_on_the_ur_backend(hw_cell, capsys, tmp_path):
     import threading
     import time

@@ -165,3 +165,19 @@ def test_stroke_calibration_makes_widths_exact(rig):
     assert res.object_detected and res.width == pytest.approx(0.030, abs=0.4e-3)
     with pytest.raises(DeviceError, match="something is between the fingers"):
         grip.calibrate_stroke()
+
+
+def test_a_dropped_part_is_seen_in_the_status(rig):
+    import time
+
+    emu, grip = rig
+    grip.activate()
+    assert grip.grasp(0.0, speed=0.15).object_detected
+    assert grip.status().object_detected
+    emu.drop()
+    deadline = time.monotonic() + 2.0
+    assert not grip.status().object_detected  # gOBJ 0 at once: the fingers move again
+    while grip.status().moving and time.monotonic() < deadline:
+        time.sleep(0.02)
+    st = grip.status()
+    assert not st.object_detected and st.width == pytest.approx(0.0, abs=1e-3)  # closed on nothing

@@ -174,6 +174,7 @@ class FakeRobot:
         self.tool_outputs = [False, False]
         self.stopped_at: float | None = None  # time.monotonic() of a scripted protective stop
         self.trace: list[tuple[float, list[float]]] = []  # (time.monotonic(), TCP pose) per motion
+        self.on_motion = None  # called with the motion count after each accepted motion
         self._operation_id = 0  # counts asynchronous operations, 7 bits as on the controller
         self._busy_until = 0.0
 
@@ -236,6 +237,8 @@ class FakeRobot:
         else:
             self.q = kin.ik_nearest(T_from_ur(target) @ invert(self.tcp), self.q)
         self.trace.append((time.monotonic(), self.tcp_pose()))
+        if self.on_motion is not None:
+            self.on_motion(len(self.motions))
         return True
 
 

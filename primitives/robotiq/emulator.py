@@ -63,7 +63,9 @@ class GripperEmulator:
             return
         target = float(min(max(cmd.position, self.open_limit), self.closed_limit))
         if self._obj in (ObjectStatus.CONTACT_CLOSING, ObjectStatus.CONTACT_OPENING):
-            return
+            if self.object_width is not None:
+                return  # held
+            self._obj = ObjectStatus.MOVING  # the part slipped out: the fingers go on
         rate = self.model.speed_of(cmd.speed) / self.model.stroke * self.model.closed_position
         step = rate * dt
         stop_at = None
@@ -79,6 +81,12 @@ class GripperEmulator:
             new = max(self._pos - step, target)
         self._pos = new
         self._obj = ObjectStatus.AT_POSITION if new == target else ObjectStatus.MOVING
+
+    def drop(self) -> None:
+        """The held part slips out: the fingers close on, gOBJ ends at 3 (no object)."""
+        with self._lock:
+            self._advance()
+            self.object_width = None
 
     def _activated(self) -> bool:
         return (self._activated_at is not None
