@@ -183,3 +183,45 @@ devices:
 
 def _indent(text: str, n: int) -> str:
     return "".join(" " * n + line + "\n" for line in text.splitlines())
+
+
+class _SocketLink:
+    """The emulator's side of a TCP connection, with the serial read/write/close it expects."""
+
+    def __init__(self, conn):
+        self.conn = conn
+        conn.settimeout(0.02)
+
+    def read(self, n: int) -> bytes:
+        import socket
+
+        try:
+            return self.conn.recv(n)
+        except (socket.timeout, OSError):
+            return b""
+
+    def write(self, data: bytes) -> None:
+        self.conn.sendall(data)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def test_visca_over_tcp_with_a_socket_url():
+    import socket
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    emu = ViscaEmulator("tcp")
+    threading.Thread(target=lambda: emu.start(_SocketLink(server.accept()[0])), daemon=True).start()
+    cam = ViscaZoomCamera(f"socket://127.0.0.1:{server.getsockname()[1]}", focal_table,
+                          ack_timeout=0.5, completion_timeout=1.0)
+    try:
+        cam.set_zoom(3000)
+        assert cam.zoom() == 3000 and cam.intrinsics().fx == pytest.approx(800 + 3000 * 0.25)
+    finally:
+        cam.close()
+        emu.stop()
+        server.close()

@@ -52,8 +52,11 @@ class ViscaZoomCamera(ZoomCamera):
         self._tolerance = zoom_tolerance
         self._flush_frames = False
         try:
-            self._ser = serial.Serial(port, baudrate, bytesize=8, parity="N", stopbits=1, timeout=0.02)
-        except serial.SerialException as e:
+            # serial_for_url: a device path, or socket://HOST:PORT for cameras that speak raw
+            # VISCA over TCP (unauthenticated: trusted networks only)
+            self._ser = serial.serial_for_url(port, baudrate, bytesize=8, parity="N", stopbits=1,
+                                              timeout=0.02)
+        except (serial.SerialException, ValueError) as e:
             raise DeviceError(f"cannot open VISCA port {port}: {e}") from None
 
     @classmethod

@@ -31,8 +31,9 @@ class ViscaEmulator:
         self._thread: threading.Thread | None = None
         self._ser: serial.Serial | None = None
 
-    def start(self) -> "ViscaEmulator":
-        self._ser = serial.Serial(self.port, 9600, timeout=0.02)
+    def start(self, link=None) -> "ViscaEmulator":
+        """Serve on the serial port, or on ``link`` (anything with read(n)/write(b)/close())."""
+        self._ser = link or serial.Serial(self.port, 9600, timeout=0.02)
         self._thread = threading.Thread(target=self._run, name="visca-emulator", daemon=True)
         self._thread.start()
         return self
