@@ -208,6 +208,13 @@ class FakeRobot:
         """What ur_rtde's sendCommand needs: connected, script running, not safety-stopped."""
         return self.connected and self.program_running and not self.safety_bits & 0b11111111100
 
+    def end_freedrive(self, call: str) -> bool:
+        self.calls.append((call,))
+        if not self.connected:
+            return False
+        self.freedrive = None
+        return True
+
     def protective_stop(self) -> None:
         self.stopped_at = time.monotonic()
         self.safety_bits = 1 << 2
@@ -296,11 +303,7 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
             return True
 
         def endTeachMode(self):
-            robot.calls.append(("endTeachMode",))
-            if not robot.connected:
-                return False
-            robot.freedrive = None
-            return True
+            return robot.end_freedrive("endTeachMode")
 
         def freedriveMode(self, free_axes=(1,) * 6, feature=(0.0,) * 6):
             robot.calls.append(("freedriveMode", list(free_axes), list(feature)))
@@ -310,11 +313,7 @@ def make_classes(robot: FakeRobot) -> RTDEClasses:
             return True
 
         def endFreedriveMode(self):
-            robot.calls.append(("endFreedriveMode",))
-            if not robot.connected:
-                return False
-            robot.freedrive = None
-            return True
+            return robot.end_freedrive("endFreedriveMode")
 
         def getInverseKinematicsHasSolution(self, x, qnear=(), max_position_error=1e-10,
                                             max_orientation_error=1e-10):

@@ -9,8 +9,8 @@ What this module guards against, all reported by users of ur_rtde:
 - after a connection loss the robot's state is unknown: no command is sent until ``reconnect()``
   has succeeded and a fresh status has been read;
 - a blocking moveL/moveJ holds the calling thread inside C++ until the motion ends, so Ctrl-C
-  could not stop the arm: motions are sent asynchronously and polled (getAsyncOperationProgressEx), which keeps the caller
-  responsive (``stop()`` from a signal handler or another thread ends the motion) and notices a
+  could not stop the arm: motions are sent asynchronously and polled
+  (getAsyncOperationProgressEx), which keeps the caller responsive (``stop()`` from a signal handler or another thread ends the motion) and notices a
   protective stop or a dropped connection while the arm moves.
 AIMM never clears a protective stop or e-stop itself.
 """

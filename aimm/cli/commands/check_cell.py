@@ -26,8 +26,9 @@ def register(sub) -> None:
 
 # The libraries each backend talks through: printed with the device so a support question starts
 # from the exact stack (the device's own firmware/model ids come from its describe()).
-_LIBRARIES = {"ur": ("ur_rtde",), "robotiq": ("pymodbus", "pyserial"), "visca": ("pyserial", "opencv-python-headless"),
-              "realsense": ("pyrealsense2",), "openni": ("openni",), "replay": ("opencv-python-headless",)}
+_LIBRARIES = {"ur": ("ur_rtde",), "robotiq": ("pymodbus", "pyserial"),
+              "visca": ("pyserial", "opencv-python-headless"), "realsense": ("pyrealsense2",),
+              "openni": ("openni",), "replay": ("opencv-python-headless",)}
 _DEVICE_VERSION_KEYS = ("model", "vendor", "rom", "firmware", "serial")
 
 
