@@ -435,3 +435,12 @@ def test_emergency_stop_while_moving(arm, robot):
     with pytest.raises(SafetyStopError):
         arm.move_linear(arm.pose())
     assert len(robot.motions) == n
+
+
+def test_a_stop_during_hand_guiding_is_named_when_ending_it(arm, robot):
+    arm.start_hand_guiding(FreeAxes.ROTATIONS)
+    robot.protective_stop()
+    robot.end_freedrive = lambda call: False  # the controller refuses endFreedriveMode
+    with pytest.raises(SafetyStopError, match="hand-guiding ended by protective stop"):
+        arm.stop_hand_guiding()
+    assert not arm.status().hand_guiding

@@ -362,6 +362,13 @@ class URArm(Arm):
             end = (self._c.endTeachMode if tuple(self._hand_guiding) == tuple(FreeAxes.ALL)
                    else self._c.endFreedriveMode)
             if not self._send("ending hand-guiding", end):
+                try:
+                    stop = safety.stop_message(int(self._r.getSafetyStatusBits()))
+                except RuntimeError:
+                    stop = None
+                if stop:  # the safety system ended it and holds the arm
+                    self._hand_guiding = None
+                    raise SafetyStopError(f"hand-guiding ended by {stop}")
                 # still free to be pushed around: motions stay refused, the operator is told
                 raise DeviceError("the UR controller did not end hand-guiding; the arm may still be "
                                   "free: check the teach pendant")
