@@ -259,3 +259,24 @@ def test_openni_backend_registers_depth_and_refuses_a_stretched_aspect(monkeypat
     with pytest.raises(DeviceError, match="aspect ratio"):
         cam.capture()
     cam.close()
+
+
+def test_frame_source_flush_drops_queued_device_frames_only(tmp_path):
+    from primitives.replay.frames import FrameSource
+
+    path = tmp_path / "clip.avi"
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
+    for i in range(8):
+        out.write(np.full((24, 32, 3), 20 * i, np.uint8))
+    out.release()
+    video = FrameSource(str(path))
+    assert video.kind == "video"
+    video.flush()  # a recording is replayed as recorded: nothing dropped
+    assert abs(int(video.read()[5, 5, 0]) - 0) <= 4
+    live = FrameSource(str(path))
+    live.kind = "device"  # stands in for a V4L2 device: flush drops what the driver queued
+    live.read()
+    live.flush(frames=4)
+    assert abs(int(live.read()[5, 5, 0]) - 20 * 5) <= 4
+    with pytest.raises(DeviceError, match="does not exist"):
+        FrameSource(str(tmp_path / "nope.avi"))
