@@ -444,3 +444,23 @@ def test_a_stop_during_hand_guiding_is_named_when_ending_it(arm, robot):
     with pytest.raises(SafetyStopError, match="hand-guiding ended by protective stop"):
         arm.stop_hand_guiding()
     assert not arm.status().hand_guiding
+
+
+def test_connecting_to_a_stopped_robot_sets_nothing_up_until_resume(robot):
+    robot.protective_stop()
+    a = URArm("h", classes=make_classes(robot), watchdog_hz=20.0, retry_delay=0.0,
+              tcp=make_T(t=[0, 0, 0.12]))
+    try:
+        assert a.describe()["state"] == "stopped"  # check-cell can show it
+        assert not any(c[0] in ("setWatchdog", "setTcp") for c in robot.calls)
+        robot.safety_bits, robot.program_running = 1, True  # cleared on the pendant, script restarted
+        with pytest.raises(DeviceError, match="not set up yet.*reconnect"):
+            a.move_joints(a.joints())
+        assert not robot.motions
+        a.reconnect()
+        assert ("setWatchdog", 20.0) in robot.calls
+        assert ("setTcp", [0.0, 0.0, 0.12, 0.0, 0.0, 0.0]) in robot.calls
+        a.move_joints(a.joints())
+        assert robot.motions
+    finally:
+        a.close()

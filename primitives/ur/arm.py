@@ -73,6 +73,7 @@ class URArm(Arm):
         self._tcp = np.eye(4) if tcp is None else np.asarray(tcp, float)
         self._hand_guiding: FreeAxes | None = None
         self._payload: tuple[float, list[float]] | None = None
+        self._needs_setup = False  # connected while safety-stopped: watchdog/TCP not yet sent
         self._state_known = False
         self._lost_reason: str | None = None
         self._stop_event = threading.Event()
@@ -124,11 +125,16 @@ class URArm(Arm):
                 "emergency-stopped, clear that on the teach pendant first; check that the robot "
                 "is in remote control and that ports 30004/30003/29999 are reachable") from None
         try:
+            self._read_fresh_state()
+            if safety.stop_message(self._last_bits):
+                # stopped already: connect (check-cell shows the stop) but set nothing up; every
+                # command is refused until reconnect() has configured the robot
+                self._needs_setup = True
+                return
             if self._watchdog_hz > 0 and not self._c.setWatchdog(self._watchdog_hz):
                 raise DeviceError(f"the UR robot at {self.host} refused setWatchdog")
             if not np.allclose(self._tcp, np.eye(4)) and not self._c.setTcp(T_to_ur(self._tcp)):
                 raise DeviceError(f"the UR robot at {self.host} refused setTcp")
-            self._read_fresh_state()
         except RuntimeError as e:
             raise DeviceError(f"the UR robot at {self.host} stopped answering while connecting: "
                               f"{e}") from None
@@ -187,6 +193,7 @@ class URArm(Arm):
                     self._c.setTcp(T_to_ur(self._tcp))
                 if self._payload is not None:
                     self._c.setPayload(*self._payload)
+                self._needs_setup = False
             except RuntimeError as e:
                 raise DeviceError(f"reconnect to the UR robot at {self.host} failed: {e}") from None
             self._read_fresh_state()
@@ -214,6 +221,9 @@ class URArm(Arm):
         msg = safety.stop_message(int(self._r.getSafetyStatusBits()))
         if msg:
             raise SafetyStopError(msg)
+        if self._needs_setup:
+            raise DeviceError(f"the UR robot at {self.host} was safety-stopped when AIMM connected "
+                              "and is not set up yet: once the cell is safe, resume with reconnect")
         if not self._c.isProgramRunning():
             raise DeviceError(f"the RTDE control script is not running on {self.host} (a "
                               "protective stop or the pendant stopped it): once the cell is safe, "
