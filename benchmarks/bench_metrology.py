@@ -134,15 +134,19 @@ def evaluate(ds, T_nom, R, D, scan) -> dict:
     for name, T_fs in (("nominal", T_nom), ("seed", seed.T_flange_sensor),
                        ("joint", joint.T_flange_sensor)):
         sph, tub = scan(T_fs)
-        m1, m2 = (measure_sphere(s, T_fs) for s in sph)
-        cyl = measure_cylinder(tub, T_fs, nominal_diameter=D)
-        out[name] = {
+        # the uncalibrated baseline is allowed to be a bad fit (measure refuses it otherwise)
+        check = name != "nominal"
+        m1, m2 = (measure_sphere(s, T_fs, check=check) for s in sph)
+        cyl = measure_cylinder(tub, T_fs, nominal_diameter=D, check=check)
+        out[name] = {"fit_rms_um": {"sphere": max(m1.rms_m, m2.rms_m) * 1e6,
+                                    "tube": cyl.rms_m * 1e6}}
+        out[name].update({
             "sphere_centre_difference_mm": float(np.linalg.norm(m1.centre - m2.centre) * 1e3),
             "sphere_radius_error_mm": float(max(abs(m1.radius - R), abs(m2.radius - R)) * 1e3),
             "tube_diameter_error_mm": float(abs(cyl.diameter - D) * 1e3),
             "table1": format_sphere_table(m1, m2, R),
             "table2": format_cylinder_table(cyl, D),
-        }
+        })
     return out
 
 
@@ -164,6 +168,7 @@ def main() -> int:
             for key in goals:
                 a = np.array([t[tcp][key] for t in trials])
                 s[key] = {"mean": float(a.mean()), "max": float(a.max())}
+            s["fit_rms_um_max"] = float(max(max(t[tcp]["fit_rms_um"].values()) for t in trials))
             s["meets_goals"] = bool(all(s[k]["max"] <= g for k, g in goals.items()))
             summ[tcp] = s
         summ["unreachable_skipped"] = int(sum(t.get("unreachable_skipped", 0) for t in trials))

@@ -217,5 +217,9 @@ def test_wrong_shape_is_an_error_not_a_number(hand_scans, capsys):
     assert "no cylinder in the points" in capsys.readouterr().err
     assert main(["measure", "cylinder", sphere, "--nominal-diameter", "0.0603"]) == 1
     assert "the scan points are not a cylinder: RMS" in capsys.readouterr().err
+    # the limit is the user's (a noisier rig raises it): below the noise even the tube fails
+    assert main(["measure", "cylinder", tube, "--max-rms", "5e-6"]) == 1
+    err = capsys.readouterr().err
+    assert "the scan points are not a cylinder: RMS " in err and "(limit 5 um" in err
     assert main(["measure", "sphere", tube, "--nominal-radius", "0.0127"]) == 1
     assert "no sphere in the points" in capsys.readouterr().err

@@ -89,13 +89,13 @@ MAX_FIT_RMS = 1e-4  # m: a real shape fits to profile noise + pose errors (10-30
 
 
 def _check_fit(shape: str, rms: float, inliers: int, size: float, nominal: float | None,
-               what: str) -> None:
+               what: str, max_rms: float) -> None:
     """A fit that is not a measurement is an error, not a number (wrong shape, wrong TCP)."""
-    if rms > MAX_FIT_RMS:
+    if rms > max_rms:
         raise CalibrationError(
             f"the scan points are not a {shape}: RMS {rms * 1e6:.0f} um over {inliers} inlier "
-            f"points (a real {shape} fits within {MAX_FIT_RMS * 1e6:.0f} um); wrong shape, or "
-            "wrong TCP?")
+            f"points (limit {max_rms * 1e6:.0f} um: a real {shape} fits to the sensor noise and "
+            "the robot's errors); wrong shape, or wrong TCP?")
     if nominal is not None and not 0.8 * nominal <= size <= 1.2 * nominal:
         raise CalibrationError(f"the fitted {what} {size * 1e3:.3f} mm is not within 20 % of the "
                                f"nominal {nominal * 1e3:.3f} mm: is this the right part?")
@@ -103,9 +103,11 @@ def _check_fit(shape: str, rms: float, inliers: int, size: float, nominal: float
 
 def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
                    nominal_radius: float | None = None,
-                   fixed_radius: bool = False) -> SphereMeasurement:
+                   fixed_radius: bool = False, check: bool = True,
+                   max_rms: float = MAX_FIT_RMS) -> SphereMeasurement:
     """Sphere (centre, radius) from scan records; ``nominal_radius`` guides outlier rejection
-    (and is fixed in the fit with ``fixed_radius``), and the error against it is reported."""
+    (and is fixed in the fit with ``fixed_radius``), and the error against it is reported.
+    ``check=False`` returns even a fit that is not a measurement (for baselines)."""
     P = scan_points_base(records, T_flange_sensor)
     if len(P) < 50:
         raise CalibrationError(f"only {len(P)} scan points: too few for a sphere")
@@ -120,7 +122,8 @@ def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
         sd = np.sqrt(np.clip(np.diag(f.cov), 0, None))
         std_c = sd[:3]
         std_r = None if fixed_radius else float(sd[3])
-    _check_fit("sphere", f.rms, f.n_inliers, f.radius, nominal_radius, "radius")
+    if check:
+        _check_fit("sphere", f.rms, f.n_inliers, f.radius, nominal_radius, "radius", max_rms)
     return SphereMeasurement(centre=f.centre, radius=f.radius, rms_m=f.rms, points=len(P),
                              inliers=f.n_inliers, std_centre_m=std_c, std_radius_m=std_r,
                              nominal_radius=nominal_radius)
@@ -128,8 +131,10 @@ def measure_sphere(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
 
 def measure_cylinder(records: list[ProfileRecord], T_flange_sensor: np.ndarray, *,
                      nominal_diameter: float | None = None,
-                     diameter_range: tuple[float, float] | None = None) -> CylinderMeasurement:
-    """Cylinder (axis, diameter) from scan records (e.g. rotational paths around a tube)."""
+                     diameter_range: tuple[float, float] | None = None,
+                     check: bool = True, max_rms: float = MAX_FIT_RMS) -> CylinderMeasurement:
+    """Cylinder (axis, diameter) from scan records (e.g. rotational paths around a tube).
+    ``check=False`` returns even a fit that is not a measurement (for baselines)."""
     P = scan_points_base(records, T_flange_sensor)
     if len(P) < 50:
         raise CalibrationError(f"only {len(P)} scan points: too few for a cylinder")
@@ -144,7 +149,9 @@ def measure_cylinder(records: list[ProfileRecord], T_flange_sensor: np.ndarray, 
         f = fit_cylinder(P, radius_range=rr, threshold=SCAN_THRESHOLD)
     except FitError as e:
         raise CalibrationError(f"cylinder fit failed: {e}") from None
-    _check_fit("cylinder", f.rms, f.n_inliers, f.diameter, nominal_diameter, "diameter")
+    if check:
+        _check_fit("cylinder", f.rms, f.n_inliers, f.diameter, nominal_diameter, "diameter",
+                   max_rms)
     return CylinderMeasurement(point=f.point, axis=f.axis, diameter=f.diameter, rms_m=f.rms,
                                points=len(P), inliers=f.n_inliers,
                                nominal_diameter=nominal_diameter)

@@ -37,6 +37,9 @@ def register(sub) -> None:
         else:
             q.add_argument("--nominal-diameter", type=float, metavar="M",
                            help="nominal diameter (m): bounds the search, error reported")
+        q.add_argument("--max-rms", type=float, default=1e-4, metavar="M",
+                       help="refuse a fit with an RMS residual above this (m, default 1e-4): "
+                            "the points are then not this shape, or the TCP is wrong")
         q.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout")
         q.set_defaults(func=run)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -78,10 +81,11 @@ def run(args: argparse.Namespace) -> int:
             if args.fix_radius and nom is None:
                 raise AimmError("--fix-radius needs a nominal radius (--nominal-radius or "
                                 "sphere_radius in dataset.yaml)")
-            m = measure_sphere(ds.records, T, nominal_radius=nom, fixed_radius=args.fix_radius)
+            m = measure_sphere(ds.records, T, nominal_radius=nom, fixed_radius=args.fix_radius,
+                               max_rms=args.max_rms)
         else:
             nom = _nominal(ds, "nominal_diameter", args.nominal_diameter)
-            m = measure_cylinder(ds.records, T, nominal_diameter=nom)
+            m = measure_cylinder(ds.records, T, nominal_diameter=nom, max_rms=args.max_rms)
         results.append((str(ds.folder), m))
     if args.json:
         out: dict[str, Any] = {"shape": args.shape,
