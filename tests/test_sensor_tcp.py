@@ -201,3 +201,20 @@ def test_joint_resolves_the_sign_branch_itself_from_a_wrong_start():
     j = calibrate_joint(ds, seed=wrong)
     assert j.details["start"] == "seed-mirror"
     assert _err(j, truth["T_flange_sensor"])[0] < 0.15e-3
+
+
+def test_one_sided_data_and_flange_rotations_crossing_the_centre():
+    """Two seeded datasets that once failed: rotations about the locked flange that cross the
+    sphere centre (the seed's sign alternation gave a TCP 50 mm off; now all 2^n sign sets are
+    tried), and one-sided translations whose free-radius fit moves 58 um through robot pose
+    errors alone (refused as a wrong radius until the test used the per-record sandwich)."""
+    recs, truth = synth_calibration_dataset(rng=703, both_sides=False, n_translation=8,
+                                            n_rotation=8, pivot_in_flange=np.zeros(3))
+    ds = ProfileDataset(records=recs, sphere_radius=truth["sphere_radius"])
+    s = calibrate_seed(ds)
+    assert _err(s, truth["T_flange_sensor"])[0] < 0.2e-3
+    recs, truth = synth_calibration_dataset(rng=700, both_sides=False, n_translation=8,
+                                            n_rotation=8)
+    ds = ProfileDataset(records=recs, sphere_radius=truth["sphere_radius"])
+    for res in (calibrate_seed(ds), calibrate_joint(ds)):
+        assert _err(res, truth["T_flange_sensor"])[0] < 0.15e-3

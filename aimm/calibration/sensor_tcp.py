@@ -183,12 +183,16 @@ def _check_radius_free(ds: ProfileDataset, st: "_Stack", R: float, R_X: np.ndarr
     """
     R_Xf, tf, cf, R_free, rr = _joint_solve(st, R, R_X, t, c, "linear", 1.0, fit_radius=True,
                                             max_nfev=30)
-    JtJ = rr.jac.T @ rr.jac
+    J, r = rr.jac, rr.fun
     try:
-        s2 = float(rr.fun @ rr.fun) / max(len(rr.fun) - 10, 1)
-        sd = math.sqrt(max(np.linalg.inv(JtJ)[9, 9] * s2, 0.0))
+        inv = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
-        sd = float("inf")
+        return float(R_free)  # the radius is not determined by these poses: nothing to say
+    # per-record (cluster) sandwich: a profile's points share its robot pose error, which moves
+    # the free radius far more than point noise does (a 58 um shift on good one-sided data)
+    K = int(st.rec.max()) + 1
+    g = np.stack([J[st.rec == k].T @ r[st.rec == k] for k in range(K)])
+    sd = math.sqrt(max(float((inv @ (g.T @ g) @ inv)[9, 9]) * K / max(K - 10, 1), 0.0))
     if abs(R_free - R) > max(RADIUS_TOLERANCE, 6 * sd) and not _too_many_unexplained(
             obs, _unexplained(obs, make_T(R_Xf, tf), cf, R_free, gate)):
         raise SphereRadiusError(
@@ -289,8 +293,12 @@ def _sync_signs(obs: list[CircleObservation], P: np.ndarray) -> np.ndarray:
     return s
 
 
+EXHAUSTIVE_SIGNS = 12  # up to this many records all 2^n sign sets are tried (4096: ~10 ms)
+
+
 def _assign_rotation_signs(obs: list[CircleObservation], R_X: np.ndarray,
-                           extra: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+                           extra: tuple[np.ndarray, np.ndarray] | None,
+                           exhaustive: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Signs of S_y for rotation-phase (or free) records and a linear (c, t_X) estimate.
 
     Each record: c - R_i t = R_i R_X S_i + p_i. Start from S_y = 0 (the midpoint of the two
@@ -332,8 +340,21 @@ def _assign_rotation_signs(obs: list[CircleObservation], R_X: np.ndarray,
     # wrong assignment. An operator rarely crosses the sphere centre within one phase, so the
     # all-same-side starts are added; the lowest residual wins.
     n = len(obs)
-    return min((alternate(s0) for s0 in (np.zeros(n), np.ones(n), -np.ones(n))),
-               key=lambda r: r[3])
+    found = [alternate(s0) for s0 in (np.zeros(n), np.ones(n), -np.ones(n))]
+    if exhaustive and n <= EXHAUSTIVE_SIGNS:
+        # rotations about the locked flange that cross the sphere centre defeat every start
+        # (a TCP 50 mm off): the solution is linear in the signs, so try them all at once
+        x0 = A_pinv @ rhs_of(np.zeros(n))
+        e = np.einsum("kij,j->ki", Rs, R_X[:, 1]) * S0[:, 1:2]  # R_i R_X (0, |y_i|, 0)
+        M = np.einsum("mkj,kj->mk", A_pinv[:, :3 * n].reshape(6, n, 3), e)  # d x / d s_k
+        sg = 1.0 - 2.0 * ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1)  # (2^n, n)
+        X = x0 + sg @ M.T
+        base = np.einsum("kij,kj->ki", Rs, (S0 * [1.0, 0.0, 1.0]) @ R_X.T) + ps
+        q = (base[None] + sg[:, :, None] * e[None] + np.einsum("kij,mj->mki", Rs, X[:, 3:])
+             - X[:, None, :3])
+        b = int(np.argmin(np.sum(q ** 2, axis=(1, 2))))
+        found.append(alternate(sg[b].copy()))
+    return min(found, key=lambda r: r[3])
 
 
 def _too_few(ds: ProfileDataset, phase: str, obs: list[CircleObservation],
@@ -420,7 +441,7 @@ def calibrate_seed(ds: ProfileDataset, *, observations: list[CircleObservation] 
         B = S[1:] - S[:-1]
         R_X, rms_rot = _procrustes(A, B)
         k = np.mean(R_f @ (S @ R_X.T).T + P.T, axis=1)  # c - R_f t = mean(R_f R_X S_i + p_i)
-        rsigns, *_ = _assign_rotation_signs(rot, R_X, (R_f, k))
+        rsigns, *_ = _assign_rotation_signs(rot, R_X, (R_f, k), exhaustive=True)
         # --- translation from the rotation phase (eq. 12-15), consecutive differences
         rows, rhs = [], []
         for a, b, sa, sb in zip(rot[:-1], rot[1:], rsigns[:-1], rsigns[1:]):
