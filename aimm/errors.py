@@ -59,6 +59,10 @@ class UnreachableError(DeviceError):
     """A pose the arm cannot reach (no IK solution within joint limits)."""
 
 
+class ConnectionLostError(DeviceError):
+    """The link to a device dropped: its state is unknown until it is reconnected."""
+
+
 class MotionStoppedError(DeviceError):
     """A motion ended early because a stop was requested (Ctrl-C, operator): not a fault."""
 

@@ -28,6 +28,7 @@ class Action(str, Enum):
     RETRY = "retry"
     SKIP = "skip"
     RETEACH = "reteach"
+    RECONNECT = "reconnect"
     ABORT = "abort"
 
 
@@ -103,7 +104,8 @@ def safety(code: str, message: str, **kw: Any) -> SkillFailure:
 
 def from_exception(exc: BaseException, skill: str | None = None) -> SkillFailure:
     """Map device errors raised inside a skill to categorised failures."""
-    from aimm.errors import DeviceError, MotionStoppedError, SafetyStopError, UnreachableError
+    from aimm.errors import (ConnectionLostError, DeviceError, MotionStoppedError,
+                             SafetyStopError, UnreachableError)
 
     if isinstance(exc, SkillFailure):
         if exc.skill is None:
@@ -115,6 +117,12 @@ def from_exception(exc: BaseException, skill: str | None = None) -> SkillFailure
         return safety(code, text, skill=skill)
     if isinstance(exc, MotionStoppedError):
         return cancelled(skill=skill)
+    if isinstance(exc, ConnectionLostError):
+        # Never retried automatically: nothing may be sent to a device in an unknown state.
+        return execution("device.connection_lost", str(exc), skill=skill,
+                         recovery="check the device's power and network, make sure the cell is "
+                                  "safe, then choose reconnect (the step is then retried)",
+                         actions=(Action.RECONNECT, Action.ABORT))
     if isinstance(exc, UnreachableError):
         return execution("arm.unreachable", str(exc) or "pose out of reach", skill=skill,
                          recovery="re-teach the pose, or check the platform is docked at the "

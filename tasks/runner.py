@@ -435,6 +435,10 @@ class Runner:
             self.log.write("operator", id=step.id, code=f.code, choice=choice)
             if choice not in options:
                 continue
+            if choice == "reconnect":
+                if self._reconnect(op):
+                    return "retry", params
+                continue
             if choice != "reteach":
                 return choice, params
             try:
@@ -443,6 +447,23 @@ class Runner:
                 op.notify(f"re-teaching failed: {t.message}")
             except AimmError as t:
                 op.notify(f"re-teaching failed: {t}")
+
+    def _reconnect(self, op: Any) -> bool:
+        """Reconnect the arm after a lost link (only on the operator's word, never by itself)."""
+        arm = self.ctx.arm
+        fn = getattr(arm, "reconnect", None)
+        if fn is None:
+            op.notify("this arm backend cannot reconnect in-process; abort and resume the task")
+            return False
+        try:
+            fn()
+        except AimmError as e:
+            op.notify(f"reconnect failed: {e}")
+            self.log.write("reconnect", ok=False, error=str(e))
+            return False
+        self.log.write("reconnect", ok=True)
+        op.notify("reconnected: the robot state was read afresh; retrying the step")
+        return True
 
     def _reteach(self, step: Step, skill: Skill) -> Any:
         from aimm.taught import TaughtRecord

@@ -203,3 +203,44 @@ devices:
     assert f"{cell}:3:" in text and "unknown key 'hots'" in text and "devices.arm.host: required" in text
     assert f"{cell}:4:" in text and "'2f-86' is not one of 2f-140, 2f-85" in text
     assert f"{cell}:5:" in text and "devices.rgbd.folder: required" in text and "true or false" in text
+
+
+def test_lost_connection_sends_nothing_until_the_operator_chooses_reconnect(
+        hw_cell, capsys, tmp_path, monkeypatch):
+    from primitives.operator import scripted
+
+    cell, robot, _ = hw_cell
+    lost_at: list[int] = []
+
+    def drop_link(n: int) -> None:
+        if n == 3:  # after the pick's descent the network goes away
+            robot.connected = False
+            lost_at.append(len(robot.calls))
+
+    robot.on_motion = drop_link
+    questions: list[tuple[str, list[str]]] = []
+    real_choose = scripted.ScriptedOperator.choose
+
+    def operator_fixes_the_network_then_answers(self, prompt, options):
+        questions.append((prompt, list(options)))
+        robot.connected = True  # the cable is back before the operator answers
+        return real_choose(self, prompt, options)
+
+    monkeypatch.setattr(scripted.ScriptedOperator, "choose", operator_fixes_the_network_then_answers)
+    script = tmp_path / "operator.yaml"
+    script.write_text("- {choose: reconnect}\n")
+    code, summary = run_json(capsys, "run", str(TASK), "--cell", str(cell), "--json",
+                             "--operator-script", str(script), "--log-dir", str(tmp_path / "runs"))
+    assert code == 0, summary
+    assert summary["status"] == "completed"
+    prompt, options = questions[0]
+    assert "device.connection_lost" in prompt and options == ["reconnect", "abort"]
+    # between the loss and the reconnect (which re-sends the watchdog first), no motion or
+    # setting command reached the robot
+    after = robot.calls[lost_at[0]:]
+    reconnected = next(i for i, c in enumerate(after) if c[0] == "setWatchdog")
+    assert not [c for c in after[:reconnected] if c[0] in ("moveJ", "moveL", "setTcp", "setPayload")]
+    assert any(c[0] == "moveL" for c in after[reconnected:])  # then the step was retried
+    log = next((tmp_path / "runs").glob("pick_and_place-*.run.jsonl")).read_text()
+    events = [json.loads(line) for line in log.splitlines()]
+    assert any(e["event"] == "reconnect" and e["ok"] for e in events)

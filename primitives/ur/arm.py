@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from aimm.errors import DeviceError, MotionStoppedError, SafetyStopError, UnreachableError
+from aimm.errors import ConnectionLostError, DeviceError, MotionStoppedError, SafetyStopError, UnreachableError
 from aimm.geometry.transforms import T_from_ur, T_to_ur
 from primitives.interfaces import Arm, ArmStatus, FreeAxes
 from primitives.ur import safety
@@ -210,10 +210,10 @@ class URArm(Arm):
                 self._state_known = False
                 self._lost_reason = self._lost_reason or "the RTDE connection dropped"
         if not self._state_known:
-            raise DeviceError(f"connection to the UR robot at {self.host} lost "
+            raise ConnectionLostError(f"connection to the UR robot at {self.host} lost "
                               f"({self._lost_reason or 'unknown reason'}); robot state unknown: "
-                              "no command sent. Check the robot and the network, then resume the "
-                              "task (a new run reconnects; in-process: URArm.reconnect())")
+                              "no command sent. Check the robot and the network, then choose "
+                              "'reconnect' (or resume the task: a new run reconnects)")
 
     def _guard(self, motion: bool = False) -> None:
         """Refuse a command, before anything is sent, unless the robot is known to accept it."""
@@ -244,7 +244,7 @@ class URArm(Arm):
         if not (self._r.isConnected() and self._c.isConnected()):
             self._state_known = False
             self._lost_reason = f"connection lost during {what}"
-            raise DeviceError(f"connection to the UR robot lost during {what}; robot state unknown")
+            raise ConnectionLostError(f"connection to the UR robot lost during {what}; robot state unknown")
         if not self._c.isProgramRunning():
             raise DeviceError(f"{what} refused: the RTDE control script stopped on the controller; "
                               "once the cell is safe, resume with reconnect")
@@ -271,14 +271,14 @@ class URArm(Arm):
                 raise MotionStoppedError(f"{what} stopped on request")
             with self._lock:
                 if not self._state_known:
-                    raise DeviceError(f"connection to the UR robot lost during {what}; "
+                    raise ConnectionLostError(f"connection to the UR robot lost during {what}; "
                                       "robot state unknown")
                 try:
                     bits = int(self._r.getSafetyStatusBits())
                     running, op_id = self._async_state()
                 except RuntimeError as e:  # ur_rtde throws when its state buffer is gone
                     self._state_known, self._lost_reason = False, str(e)
-                    raise DeviceError(f"connection to the UR robot lost during {what} ({e}); "
+                    raise ConnectionLostError(f"connection to the UR robot lost during {what} ({e}); "
                                       "robot state unknown") from None
             msg = safety.stop_message(bits)
             if msg:
