@@ -293,7 +293,7 @@ def _sync_signs(obs: list[CircleObservation], P: np.ndarray) -> np.ndarray:
     return s
 
 
-EXHAUSTIVE_SIGNS = 12  # up to this many records all 2^n sign sets are tried (4096: ~10 ms)
+EXHAUSTIVE_SIGNS = 16  # up to this many records all 2^n sign sets are tried (65536: ~0.1 s)
 
 
 def _assign_rotation_signs(obs: list[CircleObservation], R_X: np.ndarray,
@@ -341,7 +341,9 @@ def _assign_rotation_signs(obs: list[CircleObservation], R_X: np.ndarray,
     # all-same-side starts are added; the lowest residual wins.
     n = len(obs)
     found = [alternate(s0) for s0 in (np.zeros(n), np.ones(n), -np.ones(n))]
-    if exhaustive and n <= EXHAUSTIVE_SIGNS:
+    # one wrong sign costs about 2 |y| / sqrt(n) of RMS: below a quarter of that, no need to search
+    clean = min(r[3] for r in found) < 0.5 * float(np.min(S0[:, 1])) / math.sqrt(n)
+    if exhaustive and n <= EXHAUSTIVE_SIGNS and not clean:
         # rotations about the locked flange that cross the sphere centre defeat every start
         # (a TCP 50 mm off): the solution is linear in the signs, so try them all at once
         x0 = A_pinv @ rhs_of(np.zeros(n))
