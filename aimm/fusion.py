@@ -28,7 +28,7 @@ import numpy as np
 
 from aimm.errors import AimmError, InputFileError
 from aimm.geometry.camera import CameraIntrinsics
-from aimm.geometry.transforms import transform_points
+from aimm.geometry.transforms import rotate_vectors, transform_points
 from primitives.interfaces import LaserScan
 
 
@@ -194,7 +194,7 @@ class FusedScan:
             if self.T_base_camera is None:
                 raise AimmError("no T_base_camera in this fused scan: cannot export in the base frame")
             T = self.T_base_camera @ self.T_camera_laser
-            P, N = transform_points(T, P), N @ T[:3, :3].T
+            P, N = transform_points(T, P), rotate_vectors(T, N)
         elif frame != "laser":
             raise AimmError(f"unknown PLY frame '{frame}' (laser or base)")
         rgb = self.cloud_colors[:, ::-1]
@@ -520,7 +520,7 @@ def fuse(scan: LaserScan, image: np.ndarray, intrinsics: CameraIntrinsics, T_cam
     P_l = np.where(valid[..., None], scan.points, np.nan).astype(np.float64)
     normals_l = laser_normals(scan, normal_window, jump_factor) if valid.any() else np.full(P_l.shape, np.nan)
     P_c = transform_points(T_camera_laser, P_l.reshape(-1, 3))
-    N_c = normals_l.reshape(-1, 3) @ T_camera_laser[:3, :3].T
+    N_c = rotate_vectors(T_camera_laser, normals_l.reshape(-1, 3))
     grey = _grey(image)
 
     if method == "seed":

@@ -71,7 +71,17 @@ def T_to_ur(T: np.ndarray) -> list[float]:
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply T to an (N, 3) array of points."""
     P = np.asarray(points, dtype=float)
+    if P.ndim == 2 and len(P) > 512:
+        # BLAS matmul of a tall (N, 3) by (3, 3) is several times slower than einsum here (more
+        # so with nan rows, i.e. invalid laser beams): 120k points 24 ms vs 8 ms.
+        return np.einsum("ij,nj->ni", T[:3, :3], P) + T[:3, 3]
     return P @ T[:3, :3].T + T[:3, 3]
+
+
+def rotate_vectors(R: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Apply a 3x3 rotation to an (N, 3) array of directions or normals (einsum: see above)."""
+    V = np.asarray(vectors, dtype=float)
+    return np.einsum("ij,nj->ni", R[:3, :3], V) if V.ndim == 2 else V @ R[:3, :3].T
 
 
 def rotation_angle(R: np.ndarray) -> float:

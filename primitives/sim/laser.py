@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from aimm.geometry.transforms import transform_points
+from aimm.geometry.transforms import rotate_vectors, transform_points
 from primitives.interfaces import LaserScan, LaserScanner3D
 from primitives.sim.raycast import cast
 from primitives.sim.scene import Scene
@@ -102,7 +102,7 @@ def _footprint_offsets(p: LaserParams) -> np.ndarray:
 
 def _cast_dirs(scene: Scene, T_world_laser: np.ndarray, dirs_l: np.ndarray):
     R, t = T_world_laser[:3, :3], T_world_laser[:3, 3]
-    hits = cast(scene, t, dirs_l.reshape(-1, 3) @ R.T)
+    hits = cast(scene, t, rotate_vectors(R, dirs_l.reshape(-1, 3)))
     energy = hits.reflectivity * hits.cos_incidence
     return hits.t, energy
 
