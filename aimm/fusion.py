@@ -142,13 +142,15 @@ class FusedScan:
 
     def save(self, path: str | Path) -> Path:
         """Write an ``.npz`` (atomic: temp file then rename)."""
-        import os
+        import io
+
+        from aimm.yamlio import atomic_write_bytes
 
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
+        buf = io.BytesIO()
         meta = dict(self.meta, method=self.method, camera_name=self.intrinsics.name,
                     distortion_model=self.intrinsics.distortion_model)
-        np.savez(tmp, image=self.image, K=self.intrinsics.K, D=self.intrinsics.D,
+        np.savez(buf, image=self.image, K=self.intrinsics.K, D=self.intrinsics.D,
                  size=np.array([self.intrinsics.width, self.intrinsics.height]),
                  T_camera_laser=self.T_camera_laser,
                  T_base_camera=self.T_base_camera if self.T_base_camera is not None else np.full((4, 4), np.nan),
@@ -156,7 +158,7 @@ class FusedScan:
                  cloud_points=self.cloud_points, cloud_colors=self.cloud_colors,
                  cloud_colored=self.cloud_colored, cloud_normals=self.cloud_normals,
                  meta=np.array(json.dumps(meta)))
-        os.replace(tmp, path)
+        atomic_write_bytes(path, buf.getbuffer())
         return path
 
     @classmethod

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from aimm.errors import InputFileError
+from aimm.yamlio import atomic_write_bytes
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -178,9 +179,6 @@ def read_ply(path: str | Path) -> PointCloud:
 def write_ply(path: str | Path, cloud: PointCloud | np.ndarray, binary: bool = True,
               comment: str | None = None) -> None:
     """Write a PLY (binary_little_endian by default, or ascii) atomically (temp file + rename)."""
-    import os
-    import tempfile
-
     if not isinstance(cloud, PointCloud):
         cloud = PointCloud(np.asarray(cloud, dtype=float).reshape(-1, 3))
     n = len(cloud.points)
@@ -213,22 +211,7 @@ def write_ply(path: str | Path, cloud: PointCloud | np.ndarray, binary: bool = T
         table = np.column_stack([v.astype(float) for _, _, v in fields]) if n else np.zeros((0, len(fields)))
         lines = [" ".join(f % v for f, v in zip(fmts, row)) for row in table]
         body = ("\n".join(lines) + ("\n" if lines else "")).encode("ascii")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(head)
-            f.write(body)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_bytes(path, head + body)
 
 
 def load_points(path: str | Path) -> np.ndarray:
