@@ -106,14 +106,21 @@ class VisionClient:
     def _peer_closed(self) -> bool:
         """True if the server has closed our idle connection (e.g. its idle timeout): detected
         before sending, so a non-idempotent request is not lost on a dead socket."""
-        sock = self._sock
-        if sock is None or isinstance(sock, ssl.SSLSocket) or self._reading:
-            return False
-        try:
-            r, _, _ = select.select([sock], [], [], 0)
-            return bool(r) and sock.recv(1, socket.MSG_PEEK) == b""
-        except (OSError, ValueError):
-            return True
+        # Under the condition lock: no thread can start reading (it needs the lock to set
+        # _reading), so nobody drains the socket between our select and our peek. The peek is
+        # non-blocking too: a blocking peek that lost that race waited for the next reply
+        # (up to the socket timeout) and a timeout there looked like a closed peer.
+        with self._cv:
+            sock = self._sock
+            if sock is None or isinstance(sock, ssl.SSLSocket) or self._reading:
+                return False
+            try:
+                r, _, _ = select.select([sock], [], [], 0)
+                return bool(r) and sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+            except BlockingIOError:
+                return False
+            except (OSError, ValueError):
+                return True
 
     def _ensure_connected(self) -> int:
         with self._conn_lock:
