@@ -202,6 +202,11 @@ def _plain(v: Any) -> Any:
 _ORDER = {"platform": 0, "arm": 1, "gripper": 2}
 
 
+def build_order(spec: CellSpec) -> list[DeviceSpec]:
+    """The cell's devices in the order they must be built (the arm before tool-mounted sensors)."""
+    return sorted(spec.devices.values(), key=lambda d: _ORDER.get(d.kind, 9))
+
+
 def _sorted(problems: list[Problem]) -> list[Problem]:
     return sorted(dict.fromkeys(problems), key=lambda p: (p.line or 0, p.col or 0))
 
@@ -269,9 +274,8 @@ def load_cell(path: str | Path | None = None, *, seed: int | None = None,
                                 *bad.config.loc)
     ctx = BuildContext(path, seed, world, operator)
     devices: dict[str, Device] = {}
-    order = sorted(spec.devices.values(), key=lambda d: _ORDER.get(d.kind, 9))
     try:
-        for d in order:
+        for d in build_order(spec):
             if world is None and d.backend == "sim" and problems:
                 continue  # the world is broken: sim devices would only repeat it
             factory = backends.resolve(d.kind, d.backend)

@@ -47,7 +47,7 @@ def _versions(backend: str, info: dict) -> str:
 def check(path: str, seed: int | None = None) -> list[dict]:
     from aimm.cell import parse_cell
     from primitives import backends
-    from primitives.cell import _ORDER, BuildContext
+    from primitives.cell import BuildContext, build_order
 
     spec = parse_cell(path)
     seed = spec.seed if seed is None else seed
@@ -60,7 +60,7 @@ def check(path: str, seed: int | None = None) -> list[dict]:
     built: dict = {}
     rows: dict[str, dict] = {}
     try:
-        for d in sorted(spec.devices.values(), key=lambda d: _ORDER.get(d.kind, 9)):
+        for d in build_order(spec):
             row = {"device": d.name, "kind": d.kind, "backend": d.backend,
                    "versions": _versions(d.backend, {})}
             try:
